@@ -1,0 +1,72 @@
+"""Frame sources, auto-detected from a path (``open_source``), overridable by name.
+
+Each reader module exposes ``detect(path) -> bool`` and ``open(path, camera=None, **kw)``.
+Detection tries them in the order of ``SOURCE_TYPES``; the first that claims the path wins.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+from vo.camera import PinholeCamera
+from vo.errors import VOError
+from vo.sources.base import Frame, FrameSource
+
+# name -> module under vo.sources; order matters for auto-detection (most specific first).
+SOURCE_TYPES: dict[str, str] = {
+    "kartlog": "vo.sources.kartlog",      # kart recording (also what `kartvo sim render` writes)
+    "donkeycar": "vo.sources.donkeycar",  # donkeycar tub v2 (catalogs + manifest.json)
+    "kitti": "vo.sources.kitti",          # official KITTI odometry layout
+    "tum": "vo.sources.tum",              # official TUM RGB-D layout (rgb.txt + groundtruth.txt)
+    "euroc": "vo.sources.euroc",          # EuRoC / ASL folders (mav0/cam0/data.csv)
+    "folder": "vo.sources.folder",        # images/NNNNNN.png + intrinsics.json (+ poses, times)
+    "images": "vo.sources.images",        # a plain image folder + a calibration file
+    "video": "vo.sources.video",          # a video file + a calibration file
+    "synthetic": "vo.sources.synthetic",  # rendered on the fly: "synthetic:utrack"
+}
+
+
+def _module(name: str):
+    try:
+        return importlib.import_module(SOURCE_TYPES[name])
+    except KeyError:
+        raise VOError(f"unknown source type {name!r}; known: {', '.join(SOURCE_TYPES)}") from None
+    except ModuleNotFoundError as e:
+        if e.name == SOURCE_TYPES[name]:
+            raise VOError(f"source type {name!r} is not available in this build") from None
+        raise
+
+
+def detect_source_type(path: str | Path) -> str:
+    """Name of the first reader that recognises ``path``."""
+    s = str(path)
+    if s.startswith("synthetic:"):
+        return "synthetic"
+    p = Path(path)
+    if not p.exists():
+        raise VOError("no such file or folder", p)
+    for name in SOURCE_TYPES:
+        if name == "synthetic":
+            continue
+        try:
+            mod = _module(name)
+        except VOError:
+            continue
+        if mod.detect(p):
+            return name
+    raise VOError(
+        "cannot tell what kind of frame source this is (see datasets/README.md for the layouts; "
+        "force one with --source-type)",
+        p,
+    )
+
+
+def open_source(path: str | Path, source_type: str | None = None,
+                camera: PinholeCamera | None = None, **kwargs) -> FrameSource:
+    """Open ``path`` as a frame source of ``source_type`` (auto-detected when ``None``)."""
+    name = source_type or detect_source_type(path)
+    return _module(name).open(path if name == "synthetic" else Path(path), camera=camera, **kwargs)
+
+
+__all__ = ["Frame", "FrameSource", "SOURCE_TYPES", "detect_source_type", "open_source"]

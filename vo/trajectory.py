@@ -1,0 +1,198 @@
+"""Trajectories: timestamps plus camera-to-world poses, and the TUM / KITTI text formats.
+
+TUM: one line per pose, ``t tx ty tz qx qy qz qw`` (Hamilton quaternion, scalar last).
+KITTI: one line per pose, the 12 numbers of the 3×4 ``[R|t]`` row-major, no timestamps.
+Both are read and written exactly as evo and the KITTI devkit expect.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vo.errors import VOError
+from vo.fileio import atomic_write_text
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N×3×3) from quaternions (N×4) in ``qx qy qz qw`` order."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    n = np.linalg.norm(q, axis=1, keepdims=True)
+    if np.any(n < 1e-12) or not np.all(np.isfinite(q)):
+        raise VOError("quaternion of zero length or not finite")
+    x, y, z, w = (q / n).T
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def rot_to_quat(R: np.ndarray) -> np.ndarray:
+    """Quaternions (N×4, ``qx qy qz qw``, qw ≥ 0) from rotation matrices (N×3×3)."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    out = np.empty((len(R), 4))
+    for i, m in enumerate(R):
+        tr = m[0, 0] + m[1, 1] + m[2, 2]
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+        elif m[1, 1] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+            w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        else:
+            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+            w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+        q = np.array([x, y, z, w])
+        q /= np.linalg.norm(q)
+        out[i] = -q if q[3] < 0 else q
+    return out
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """``timestamps`` (N,) in seconds and ``poses`` (N×4×4), camera-to-world."""
+
+    timestamps: np.ndarray
+    poses: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.timestamps, dtype=np.float64).reshape(-1)
+        p = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
+        if len(t) != len(p):
+            raise VOError(f"trajectory has {len(t)} timestamps but {len(p)} poses")
+        object.__setattr__(self, "timestamps", t)
+        object.__setattr__(self, "poses", p)
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.poses[:, :3, 3]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        return self.poses[:, :3, :3]
+
+    def path_length(self) -> float:
+        return float(np.linalg.norm(np.diff(self.positions, axis=0), axis=1).sum())
+
+    def subset(self, idx: np.ndarray) -> Trajectory:
+        idx = np.asarray(idx)
+        return Trajectory(self.timestamps[idx], self.poses[idx])
+
+    # ---- TUM -------------------------------------------------------------------------------
+    def to_tum(self, path: str | Path) -> None:
+        q = rot_to_quat(self.rotations) if len(self) else np.zeros((0, 4))
+        rows = np.column_stack((self.timestamps, self.positions, q)) if len(self) else []
+        lines = [
+            f"{r[0]:.6f} " + " ".join(f"{v:.9g}" for v in r[1:]) for r in rows
+        ]
+        atomic_write_text(path, "".join(line + "\n" for line in lines))
+
+    @classmethod
+    def from_tum(cls, path: str | Path) -> Trajectory:
+        rows = _read_numeric_rows(path, 8, "TUM (t tx ty tz qx qy qz qw)")
+        if not rows:
+            raise VOError("no poses in TUM trajectory file", path)
+        a = np.array(rows)
+        try:
+            R = quat_to_rot(a[:, 4:8])
+        except VOError as e:
+            raise VOError(e.message, path) from None
+        poses = np.tile(np.eye(4), (len(a), 1, 1))
+        poses[:, :3, :3] = R
+        poses[:, :3, 3] = a[:, 1:4]
+        return cls(a[:, 0], poses)
+
+    # ---- KITTI -----------------------------------------------------------------------------
+    def to_kitti(self, path: str | Path) -> None:
+        lines = [" ".join(f"{v:.9e}" for v in p[:3, :].reshape(-1)) for p in self.poses]
+        atomic_write_text(path, "".join(line + "\n" for line in lines))
+
+    @classmethod
+    def from_kitti(cls, path: str | Path, timestamps: np.ndarray | None = None) -> Trajectory:
+        rows = _read_numeric_rows(path, 12, "KITTI (12 numbers of a 3x4 [R|t])")
+        if not rows:
+            raise VOError("no poses in KITTI trajectory file", path)
+        a = np.array(rows).reshape(-1, 3, 4)
+        poses = np.tile(np.eye(4), (len(a), 1, 1))
+        poses[:, :3, :] = a
+        if timestamps is None:
+            timestamps = np.arange(len(a), dtype=np.float64)
+        elif len(timestamps) != len(a):
+            raise VOError(f"{len(a)} poses but {len(timestamps)} timestamps", path)
+        return cls(np.asarray(timestamps, dtype=np.float64), poses)
+
+    @classmethod
+    def load(cls, path: str | Path, fmt: str | None = None) -> Trajectory:
+        """Read TUM or KITTI, deciding by the column count of the first data line if not told."""
+        fmt = fmt or detect_format(path)
+        return cls.from_tum(path) if fmt == "tum" else cls.from_kitti(path)
+
+    def save(self, path: str | Path, fmt: str = "tum") -> None:
+        if fmt == "tum":
+            self.to_tum(path)
+        elif fmt == "kitti":
+            self.to_kitti(path)
+        else:
+            raise VOError(f"unknown trajectory format {fmt!r} (expected tum or kitti)", path)
+
+
+def detect_format(path: str | Path) -> str:
+    for line in _read_lines(path):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        n = len(s.replace(",", " ").split())
+        if n == 8:
+            return "tum"
+        if n == 12:
+            return "kitti"
+        raise VOError(f"cannot tell the trajectory format: first data line has {n} columns "
+                      "(TUM has 8, KITTI 12)", path)
+    raise VOError("trajectory file has no data lines", path)
+
+
+def _read_lines(path: str | Path) -> list[str]:
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8", errors="strict").splitlines()
+    except FileNotFoundError:
+        raise VOError("file not found", p) from None
+    except IsADirectoryError:
+        raise VOError("is a folder, expected a trajectory file", p) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise VOError(f"cannot read: {e.__class__.__name__}", p) from None
+
+
+def _read_numeric_rows(path: str | Path, ncols: int, what: str) -> list[list[float]]:
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(_read_lines(path), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.replace(",", " ").split()
+        if len(parts) != ncols:
+            raise VOError(f"line {lineno}: expected {ncols} numbers for {what}, got {len(parts)}",
+                          path)
+        try:
+            vals = [float(v) for v in parts]
+        except ValueError:
+            raise VOError(f"line {lineno}: not a number in {what} line", path) from None
+        if not all(np.isfinite(vals)):
+            raise VOError(f"line {lineno}: non-finite value", path)
+        rows.append(vals)
+    return rows
