@@ -8,7 +8,9 @@ distortion_coefficients) and ROS ``camera_info`` YAML.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +31,8 @@ class PinholeCamera:
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.fx) and np.isfinite(self.fy) and self.fx > 0 and self.fy > 0):
-            raise VOError(f"focal length must be positive and finite, got fx={self.fx}, fy={self.fy}")
+            raise VOError(
+                f"focal length must be positive and finite, got fx={self.fx}, fy={self.fy}")
         if not (np.isfinite(self.cx) and np.isfinite(self.cy)):
             raise VOError(f"principal point must be finite, got cx={self.cx}, cy={self.cy}")
         if int(self.width) <= 0 or int(self.height) <= 0:
@@ -89,3 +92,330 @@ class PinholeCamera:
         p = np.asarray(pts_cam, dtype=np.float64).reshape(-1, 3)
         z = p[:, 2]
         return np.column_stack((self.fx * p[:, 0] / z + self.cx, self.fy * p[:, 1] / z + self.cy))
+
+
+# ---- calibration files -----------------------------------------------------------------------
+
+_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)  # lengths OpenCV accepts for distortion vectors
+
+
+def load_camera(path: str | Path, size: tuple[int, int] | None = None) -> PinholeCamera:
+    """Read a calibration file, deciding the format by extension and content.
+
+    Formats: ``intrinsics.json``; KITTI ``calib.txt`` (``P0`` line, labelled or not); OpenCV
+    YAML/XML written by ``cv2.FileStorage`` (``camera_matrix``, ``distortion_coefficients``,
+    ``image_width``/``image_height``); ROS ``camera_info`` YAML; EuRoC ``sensor.yaml``.
+    ``size`` = (width, height) is used when the file does not give the image size (KITTI).
+    Anything malformed raises :class:`VOError` naming the file and the problem.
+    """
+    p = Path(path)
+    text = _read_text(p)
+    ext = p.suffix.lower()
+    head = text.lstrip()[:1]
+    if ext == ".json" or head in ("{", "["):
+        return camera_from_json_text(text, p, size)
+    if ext == ".xml" or head == "<" or "!!opencv-matrix" in text:
+        return _camera_from_filestorage(p, text, size)
+    if ext in (".yaml", ".yml") or _looks_like_yaml(text):
+        return camera_from_yaml_text(text, p, size)
+    return camera_from_kitti_text(text, p, size)
+
+
+def _read_text(p: Path) -> str:
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise VOError("calibration file not found", p) from None
+    except IsADirectoryError:
+        raise VOError("is a folder, expected a calibration file", p) from None
+    except UnicodeDecodeError:
+        raise VOError("calibration file is not UTF-8 text", p) from None
+    except OSError as e:
+        raise VOError(f"cannot read calibration file: {e.strerror or e}", p) from None
+
+
+def _looks_like_yaml(text: str) -> bool:
+    for line in text.splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        if s.startswith("%YAML") or s == "---":
+            return True
+        key = s.split(":", 1)[0]
+        return ":" in s and key.strip() not in ("P0", "P1", "P2", "P3") and not _is_number(key)
+    return False
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _finite_float(v: object, what: str, path: Path | None) -> float:
+    if isinstance(v, bool):
+        raise VOError(f"{what} must be a number, got {v!r}", path)
+    try:
+        f = float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise VOError(f"{what} must be a number, got {str(v)[:40]!r}", path) from None
+    if not np.isfinite(f):
+        raise VOError(f"{what} is not finite ({f})", path)
+    return f
+
+
+def _size_int(v: object, what: str, path: Path | None) -> int:
+    f = _finite_float(v, what, path)
+    if f != int(f) or f <= 0 or f > 1e6:
+        raise VOError(f"{what} must be a positive whole number, got {v!r}", path)
+    return int(f)
+
+
+def _dist_tuple(v: object, path: Path | None) -> tuple[float, ...]:
+    if v is None:
+        return ()
+    if not isinstance(v, list | tuple | np.ndarray):
+        raise VOError("distortion must be a list of numbers", path)
+    d = tuple(_finite_float(x, "distortion coefficient", path) for x in np.ravel(np.asarray(v,
+                                                                                          dtype=object)))
+    if len(d) not in _DIST_LENGTHS:
+        raise VOError(f"distortion has {len(d)} coefficients; OpenCV takes 4, 5, 8, 12 or 14",
+                      path)
+    return d if any(d) else ()  # all zeros = no distortion (so files round-trip exactly)
+
+
+def _make(fx: float, fy: float, cx: float, cy: float, width: int | None, height: int | None,
+          dist: tuple[float, ...], path: Path | None) -> PinholeCamera:
+    if width is None or height is None:
+        raise VOError("image size unknown: the file does not give width/height; pass size= "
+                      "(or --camera with a file that has it)", path)
+    try:
+        return PinholeCamera(float(fx), float(fy), float(cx), float(cy), int(width), int(height),
+                             dist)
+    except VOError as e:
+        raise VOError(e.message, path) from None
+
+
+def camera_from_json_text(text: str, path: Path | None = None,
+                          size: tuple[int, int] | None = None) -> PinholeCamera:
+    """An ``intrinsics.json`` document (fx, fy, cx, cy, width, height, distortion)."""
+    try:
+        d = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise VOError(f"not valid JSON ({getattr(e, 'msg', 'too deeply nested')})", path) from None
+    if not isinstance(d, dict):
+        raise VOError("expected a JSON object with fx, fy, cx, cy, width, height", path)
+    if "K" in d and not all(k in d for k in ("fx", "fy", "cx", "cy")):
+        K = _matrix(d["K"], 3, 3, "K", path)
+        d = {**d, "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in d]
+    if missing:
+        raise VOError(f"missing key(s) {', '.join(missing)}", path)
+    w, h = d.get("width", size[0] if size else None), d.get("height", size[1] if size else None)
+    return _make(
+        _finite_float(d["fx"], "fx", path), _finite_float(d["fy"], "fy", path),
+        _finite_float(d["cx"], "cx", path), _finite_float(d["cy"], "cy", path),
+        None if w is None else _size_int(w, "width", path),
+        None if h is None else _size_int(h, "height", path),
+        _dist_tuple(d.get("distortion", d.get("dist")), path), path)
+
+
+def _matrix(v: object, rows: int, cols: int, what: str, path: Path | None) -> np.ndarray:
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise VOError(f"{what} must be a {rows}x{cols} matrix of numbers", path) from None
+    if a.size != rows * cols:
+        raise VOError(f"{what} must have {rows * cols} numbers, got {a.size}", path)
+    if not np.all(np.isfinite(a)):
+        raise VOError(f"{what} has non-finite values", path)
+    return a.reshape(rows, cols)
+
+
+def camera_from_kitti_text(text: str, path: Path | None = None,
+                           size: tuple[int, int] | None = None, label: str = "P0",
+                           ) -> PinholeCamera:
+    """KITTI ``calib.txt``: the ``P0`` projection matrix (the first line when unlabelled).
+
+    ``label`` picks another camera of the official file (``P2`` = left colour camera); an
+    unlabelled file gives its lines in P0, P1, P2, P3 order.
+    """
+    want = int(label[1:]) if label[:1] == "P" and label[1:].isdigit() else 0
+    unlabelled: list[list[str]] = []
+    p0: list[str] | None = None
+    first: list[str] | None = None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        tag, rest = (s.split(":", 1) if ":" in s else (None, s))
+        vals = rest.split()
+        if tag is not None and tag.strip() == f"P{want}":
+            p0 = vals
+            break
+        if tag is None:
+            if len(vals) != 12:
+                raise VOError(f"line {lineno}: expected 12 numbers of a 3x4 projection matrix, "
+                              f"got {len(vals)}", path)
+            unlabelled.append(vals)
+    if p0 is None and len(unlabelled) > want:
+        first = unlabelled[want]
+    vals = p0 if p0 is not None else first
+    if vals is None:
+        raise VOError(f"no P{want} line found (KITTI calib.txt needs 'P{want}: <12 numbers>' or "
+                      "unlabelled lines of 12 numbers)", path)
+    if len(vals) != 12:
+        raise VOError(f"P{want} must have 12 numbers, got {len(vals)}", path)
+    P = _matrix([_finite_float(v, f"P{want} entry", path) for v in vals], 3, 4, f"P{want}", path)
+    if abs(P[2, 2]) < 1e-12:
+        raise VOError(f"P{want}[2,2] is zero: not a projection matrix", path)
+    P = P / P[2, 2]
+    w, h = (size if size else (None, None))
+    return _make(P[0, 0], P[1, 1], P[0, 2], P[1, 2], w, h, (), path)
+
+
+def _camera_from_filestorage(p: Path, text: str, size: tuple[int, int] | None) -> PinholeCamera:
+    import cv2
+
+    if not text.lstrip().startswith(("%YAML", "<?xml", "<opencv_storage")) and p.suffix.lower() \
+            not in (".xml",):
+        text = "%YAML:1.0\n" + text
+    try:
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    except cv2.error as e:
+        raise VOError(f"cv2.FileStorage cannot parse it ({getattr(e, 'err', '') or 'error'})",
+                      p) from None
+    what = "the file"
+    try:
+        if not fs.isOpened():
+            raise VOError("cv2.FileStorage cannot open it", p)
+        what = "camera_matrix"
+        node = fs.getNode("camera_matrix")
+        if node.empty():
+            node = fs.getNode("K")
+        K = node.mat() if not node.empty() else None
+        if K is None:
+            raise VOError("no camera_matrix (3x3 !!opencv-matrix) in OpenCV file", p)
+        K = _matrix(K, 3, 3, "camera_matrix", p)
+        what = "distortion_coefficients"
+        dn = fs.getNode("distortion_coefficients")
+        if dn.empty():
+            dn = fs.getNode("dist_coeffs")
+        dist: tuple[float, ...] = ()
+        if not dn.empty():
+            dm = dn.mat()
+            dist = _dist_tuple(list(np.ravel(dm)) if dm is not None else [], p)
+        what = "image_width/image_height"
+        w = fs.getNode("image_width")
+        h = fs.getNode("image_height")
+        width = _size_int(w.real(), "image_width", p) if not w.empty() else None
+        height = _size_int(h.real(), "image_height", p) if not h.empty() else None
+    except cv2.error as e:
+        raise VOError(f"bad OpenCV calibration file: cannot read {what} "
+                      f"({getattr(e, 'err', '') or 'parse error'})", p) from None
+    finally:
+        fs.release()
+    if width is None and size:
+        width, height = size
+    return _make(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height, dist, p)
+
+
+def camera_from_yaml_text(text: str, path: Path | None = None,
+                          size: tuple[int, int] | None = None) -> PinholeCamera:
+    """ROS ``camera_info`` YAML or EuRoC ``sensor.yaml``, parsed without PyYAML."""
+    from vo.miniyaml import parse_yaml
+
+    d = parse_yaml(text, path)
+    if not isinstance(d, dict):
+        raise VOError("expected a YAML mapping of calibration keys", path)
+    dist_v: object = None
+    if "camera_matrix" in d:  # ROS camera_info
+        cm = d["camera_matrix"]
+        data = cm.get("data") if isinstance(cm, dict) else cm
+        K = _matrix(data, 3, 3, "camera_matrix.data", path)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        dc = d.get("distortion_coefficients")
+        dist_v = dc.get("data") if isinstance(dc, dict) else dc
+        w, h = d.get("image_width"), d.get("image_height")
+    elif "intrinsics" in d:  # EuRoC / Kalibr sensor.yaml
+        model = str(d.get("camera_model", "pinhole"))
+        if model != "pinhole":
+            raise VOError(f"camera_model {model!r} is not supported (pinhole only)", path)
+        intr = d["intrinsics"]
+        if not isinstance(intr, list) or len(intr) != 4:
+            raise VOError("intrinsics must be [fu, fv, cu, cv]", path)
+        fx, fy, cx, cy = (_finite_float(v, "intrinsics entry", path) for v in intr)
+        dmodel = str(d.get("distortion_model", "radial-tangential"))
+        if dmodel not in ("radial-tangential", "radtan", "plumb_bob", "none"):
+            raise VOError(f"distortion_model {dmodel!r} is not supported (radial-tangential "
+                          "only)", path)
+        dist_v = d.get("distortion_coefficients")
+        res = d.get("resolution")
+        if res is not None and (not isinstance(res, list) or len(res) != 2):
+            raise VOError("resolution must be [width, height]", path)
+        w, h = (res if res is not None else (None, None))
+    elif all(k in d for k in ("fx", "fy", "cx", "cy")):
+        return camera_from_json_text(json.dumps(d, default=str), path, size)
+    else:
+        raise VOError("no camera_matrix (ROS camera_info) or intrinsics (EuRoC sensor.yaml) "
+                      "key found", path)
+    if (w is None or h is None) and size:
+        w, h = size
+    return _make(_finite_float(fx, "fx", path), _finite_float(fy, "fy", path),
+                 _finite_float(cx, "cx", path), _finite_float(cy, "cy", path),
+                 None if w is None else _size_int(w, "image_width", path),
+                 None if h is None else _size_int(h, "image_height", path),
+                 _dist_tuple(dist_v, path), path)
+
+
+def opencv_yaml_text(camera: PinholeCamera, extra: dict[str, float | str] | None = None) -> str:
+    """The camera as OpenCV ``FileStorage`` YAML text (what :func:`save_opencv_yaml` writes)."""
+    import cv2
+
+    fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+    fs.write("image_width", camera.width)
+    fs.write("image_height", camera.height)
+    fs.write("camera_matrix", camera.K)
+    fs.write("distortion_coefficients",
+             camera.dist_array.reshape(1, -1) if camera.dist else np.zeros((1, 5)))
+    for k, v in (extra or {}).items():
+        fs.write(k, v)
+    return fs.releaseAndGetString()
+
+
+def save_opencv_yaml(camera: PinholeCamera, path: str | Path,
+                     extra: dict[str, float | str] | None = None) -> Path:
+    """Write OpenCV YAML (readable by ``cv2.FileStorage`` and :func:`load_camera`) atomically."""
+    from vo.fileio import atomic_write_text
+
+    return atomic_write_text(path, opencv_yaml_text(camera, extra))
+
+
+def camera_to_dict(camera: PinholeCamera) -> dict:
+    return {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
+            "width": camera.width, "height": camera.height, "distortion": list(camera.dist)}
+
+
+def save_json(camera: PinholeCamera, path: str | Path, extra: dict | None = None) -> Path:
+    """Write ``intrinsics.json`` (the shared-data layout) atomically."""
+    from vo.fileio import atomic_write_json
+
+    return atomic_write_json(path, {**camera_to_dict(camera), **(extra or {})})
+
+
+def resolve_camera(camera: PinholeCamera | str | Path | None,
+                   size: tuple[int, int] | None = None) -> PinholeCamera | None:
+    """A ``--camera`` override: a camera, a calibration file path, or ``None``."""
+    if camera is None or isinstance(camera, PinholeCamera):
+        return camera
+    return load_camera(camera, size)
+
+
+def nominal_camera(width: int, height: int, hfov_deg: float = 60.0) -> PinholeCamera:
+    """A distortion-free camera with horizontal field of view ``hfov_deg``, centred."""
+    if not (0.0 < hfov_deg < 179.0):
+        raise VOError(f"horizontal field of view must be in (0, 179) degrees, got {hfov_deg}")
+    f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
+    return PinholeCamera(float(f), float(f), (width - 1) / 2.0, (height - 1) / 2.0, width, height)

@@ -15,6 +15,9 @@ import numpy as np
 from vo.errors import VOError
 from vo.fileio import atomic_write_text
 
+# KITTI files print rotations to ~7 digits; anything further from orthonormal is not a pose.
+ROTATION_TOLERANCE = 1e-3
+
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (N×3×3) from quaternions (N×4) in ``qx qy qz qw`` order."""
@@ -44,16 +47,20 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
         tr = m[0, 0] + m[1, 1] + m[2, 2]
         if tr > 0:
             s = 2.0 * np.sqrt(tr + 1.0)
-            w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+            w = 0.25 * s
+            x, y, z = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
         elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
             s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+            x = 0.25 * s
+            w, y, z = (m[2, 1] - m[1, 2]) / s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
         elif m[1, 1] > m[2, 2]:
             s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+            y = 0.25 * s
+            w, x, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, (m[1, 2] + m[2, 1]) / s
         else:
             s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+            z = 0.25 * s
+            w, x, y = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s
         q = np.array([x, y, z, w])
         q /= np.linalg.norm(q)
         out[i] = -q if q[3] < 0 else q
@@ -93,6 +100,15 @@ class Trajectory:
         idx = np.asarray(idx)
         return Trajectory(self.timestamps[idx], self.poses[idx])
 
+    def interpolate(self, times: np.ndarray, max_gap: float = 0.1, max_dt: float = 0.02,
+                    ) -> tuple[Trajectory, np.ndarray]:
+        """Poses at ``times``: interpolated (linear position, slerp rotation) between the two
+        samples around each time when they are at most ``max_gap`` s apart, else the nearest
+        sample if it is within ``max_dt`` s. Returns the poses that could be found and a mask
+        over ``times`` saying which. Quaternion signs are made consistent before slerp.
+        """
+        return interpolate_poses(self, times, max_gap=max_gap, max_dt=max_dt)
+
     # ---- TUM -------------------------------------------------------------------------------
     def to_tum(self, path: str | Path) -> None:
         q = rot_to_quat(self.rotations) if len(self) else np.zeros((0, 4))
@@ -128,6 +144,12 @@ class Trajectory:
         if not rows:
             raise VOError("no poses in KITTI trajectory file", path)
         a = np.array(rows).reshape(-1, 3, 4)
+        R = a[:, :, :3]
+        dev = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+        if np.any(dev > ROTATION_TOLERANCE):
+            bad = int(np.argmax(dev > ROTATION_TOLERANCE))
+            raise VOError(f"pose {bad + 1}: the 3x3 part is not a rotation (|R^T R - I| = "
+                          f"{dev[bad]:.3g})", path)
         poses = np.tile(np.eye(4), (len(a), 1, 1))
         poses[:, :3, :] = a
         if timestamps is None:
@@ -196,3 +218,105 @@ def _read_numeric_rows(path: str | Path, ncols: int, what: str) -> list[list[flo
             raise VOError(f"line {lineno}: non-finite value", path)
         rows.append(vals)
     return rows
+
+
+# ---- association and interpolation -------------------------------------------------------------
+
+def associate(a: Trajectory | np.ndarray, b: Trajectory | np.ndarray, max_dt: float = 0.02,
+              offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pair timestamps of ``a`` with those of ``b`` (shifted by ``offset``) one-to-one.
+
+    Each pair is the nearest couple within ``max_dt`` seconds; pairs are chosen greedily by
+    increasing time difference, so no stamp is used twice. Returns index arrays ``(ia, ib)``
+    sorted by ``ia``.
+    """
+    ta = np.asarray(a.timestamps if isinstance(a, Trajectory) else a, dtype=np.float64)
+    tb = np.asarray(b.timestamps if isinstance(b, Trajectory) else b, dtype=np.float64) + offset
+    if len(ta) == 0 or len(tb) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order = np.argsort(tb, kind="stable")
+    sb = tb[order]
+    cand_a: list[np.ndarray] = []
+    cand_b: list[np.ndarray] = []
+    pos = np.searchsorted(sb, ta)
+    for shift in (-1, 0):  # the neighbours on each side in sorted b
+        j = pos + shift
+        ok = (j >= 0) & (j < len(sb))
+        cand_a.append(np.nonzero(ok)[0])
+        cand_b.append(order[j[ok]])
+    ia = np.concatenate(cand_a)
+    ib = np.concatenate(cand_b)
+    d = np.abs(ta[ia] - tb[ib])
+    keep = d <= max_dt
+    ia, ib, d = ia[keep], ib[keep], d[keep]
+    used_a: set[int] = set()
+    used_b: set[int] = set()
+    pairs: list[tuple[int, int]] = []
+    for k in np.lexsort((ib, ia, d)):
+        i, j = int(ia[k]), int(ib[k])
+        if i in used_a or j in used_b:
+            continue
+        used_a.add(i)
+        used_b.add(j)
+        pairs.append((i, j))
+    pairs.sort()
+    if not pairs:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    out = np.array(pairs, dtype=np.int64)
+    return out[:, 0], out[:, 1]
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Row-wise slerp between unit quaternions (N×4, scalar last), shortest arc."""
+    dot = np.sum(q0 * q1, axis=1)
+    q1 = np.where(dot[:, None] < 0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    small = theta < 1e-8
+    s = np.sin(theta)
+    s_safe = np.where(small, 1.0, s)
+    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / s_safe)
+    w1 = np.where(small, u, np.sin(u * theta) / s_safe)
+    q = w0[:, None] * q0 + w1[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def interpolate_poses(traj: Trajectory, times: np.ndarray, max_gap: float = 0.1,
+                      max_dt: float = 0.02) -> tuple[Trajectory, np.ndarray]:
+    """See :meth:`Trajectory.interpolate`."""
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    mask = np.zeros(len(t), bool)
+    if len(traj) == 0 or len(t) == 0:
+        return Trajectory(np.zeros(0), np.zeros((0, 4, 4))), mask
+    order = np.argsort(traj.timestamps, kind="stable")
+    ts = traj.timestamps[order]
+    P = traj.poses[order]
+    q = rot_to_quat(P[:, :3, :3])
+    hi = np.searchsorted(ts, t, side="left")
+    lo = hi - 1
+    out = np.tile(np.eye(4), (len(t), 1, 1))
+    # exact hits and bracketed times
+    exact = (hi < len(ts)) & (ts[np.minimum(hi, len(ts) - 1)] == t)
+    out[exact] = P[hi[exact]]
+    mask |= exact
+    br = (~exact) & (lo >= 0) & (hi < len(ts))
+    if br.any():
+        l, h = lo[br], hi[br]
+        gap = ts[h] - ts[l]
+        ok = gap <= max_gap
+        idx = np.nonzero(br)[0][ok]
+        l, h, gap = l[ok], h[ok], gap[ok]
+        u = (t[idx] - ts[l]) / np.where(gap > 0, gap, 1.0)
+        qi = _slerp(q[l], q[h], u)
+        out[idx, :3, :3] = quat_to_rot(qi)
+        out[idx, :3, 3] = (1 - u)[:, None] * P[l, :3, 3] + u[:, None] * P[h, :3, 3]
+        mask[idx] = True
+    rest = np.nonzero(~mask)[0]
+    if len(rest):
+        cand = np.stack([np.clip(lo[rest], 0, len(ts) - 1), np.clip(hi[rest], 0, len(ts) - 1)])
+        d = np.abs(ts[cand] - t[rest][None, :])
+        best = cand[np.argmin(d, axis=0), np.arange(len(rest))]
+        ok = np.abs(ts[best] - t[rest]) <= max_dt
+        out[rest[ok]] = P[best[ok]]
+        mask[rest[ok]] = True
+    return Trajectory(t[mask], out[mask]), mask

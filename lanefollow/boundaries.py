@@ -1,0 +1,227 @@
+"""Lane boundaries of one image: candidate lines -> sides -> filters with iterative threshold
+refinement -> inner cluster -> merge -> sub-pixel marking fit (seed study Part 2, Fig. 7).
+
+Order of the filters (as in the follow-up study): first the side of each line by the sign of its
+slope, then the positional filter (a left boundary lies at least ``side_fraction`` in the left
+half), then slope (angle) and intercept thresholds, each tried in a narrow band first and widened
+step by step up to a maximum; a side with no survivor at the widest band has no boundary in this
+frame. Survivors at or inside the mean intercept (towards the image centre) are kept, which drops
+near-by parallel edges such as the far edge of the marking, road edges and barrier bases; the
+strongest of them, averaged with its near-duplicates, seeds the marking fit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from lanefollow.config import LaneConfig
+from lanefollow.lines import (
+    Candidates,
+    Segment,
+    clip_line,
+    fraction_in_half,
+    hough_candidates,
+    segment_x_at,
+)
+from lanefollow.preprocess import Prepared, Preprocessor
+from lanefollow.ridge import MarkingFit, fit_marking
+
+MIN_IMAGE_SIDE = 16
+
+
+@dataclass(frozen=True)
+class LaneBoundaries:
+    """The ego lane's left and right boundary (``[x1, y1, x2, y2]``, bottom point first) or None."""
+
+    left: Segment | None
+    right: Segment | None
+    confidence: float = 0.0
+    reason: str = ""
+
+    @property
+    def count(self) -> int:
+        return int(self.left is not None) + int(self.right is not None)
+
+    def to_json(self) -> dict[str, list[float] | None]:
+        def r(s: Segment | None) -> list[float] | None:
+            return None if s is None else [round(float(v), 2) for v in s]
+
+        return {"left": r(self.left), "right": r(self.right)}
+
+
+NO_BOUNDARIES = LaneBoundaries(None, None, 0.0, "no boundary")
+
+
+def side_of(cands: Candidates, width: int, cfg: LaneConfig) -> np.ndarray:
+    """+1 for left-boundary candidates, -1 for right: the slope sign, or for lines within
+    ``vertical_band_deg`` of the vertical (either sign possible), the half they cross the ROI's
+    bottom row in."""
+    sign = np.where(cands.angle > 0, 1, -1)
+    near_vertical = np.abs(cands.angle) < math.radians(cfg.vertical_band_deg)
+    by_position = np.where(cands.x_ref < (width - 1) / 2.0, 1, -1)
+    return np.where(near_vertical, by_position, sign)
+
+
+def _band(narrow: tuple[float, float], widest: tuple[float, float], k: int, steps: int,
+          ) -> tuple[float, float]:
+    f = k / steps
+    return (narrow[0] + f * (widest[0] - narrow[0]), narrow[1] + f * (widest[1] - narrow[1]))
+
+
+def refine(values: np.ndarray, narrow: tuple[float, float], widest: tuple[float, float],
+           steps: int) -> np.ndarray:
+    """Iterative threshold refinement: indices inside the first band (narrow, then widened in
+    ``steps`` steps up to ``widest``) that keeps anything; empty if even the widest keeps none."""
+    for k in range(steps + 1):
+        lo, hi = _band(narrow, widest, k, steps)
+        idx = np.flatnonzero((values >= lo) & (values <= hi))
+        if idx.size:
+            return idx
+    return np.zeros(0, dtype=np.intp)
+
+
+def inwardness(cands: Candidates, width: int, side: int) -> np.ndarray:
+    """Where a line meets the ROI's bottom row, as a fraction of the width measured from its own
+    image border (0) towards the centre (0.5); negative outside the image."""
+    x = cands.x_ref / width
+    return x if side > 0 else (width - 1 - cands.x_ref) / width
+
+
+@dataclass(frozen=True)
+class SideResult:
+    fit: MarkingFit | None
+    reason: str
+
+
+class LaneDetector:
+    """Detects the ego lane's boundaries in single images; never raises on bad images."""
+
+    def __init__(self, cfg: LaneConfig) -> None:
+        self.cfg = cfg
+        self.pre = Preprocessor(cfg)
+
+    def detect(self, image: np.ndarray | None) -> LaneBoundaries:
+        bad = check_image(image)
+        if bad:
+            return LaneBoundaries(None, None, 0.0, bad)
+        assert image is not None
+        prep = self.pre.run(image)
+        return self.detect_prepared(prep)
+
+    def detect_prepared(self, prep: Prepared) -> LaneBoundaries:
+        cfg = self.cfg
+        width, height = prep.image_size
+        cands = hough_candidates(prep, cfg)
+        if len(cands) == 0:
+            return LaneBoundaries(None, None, 0.0, "no lines")
+        sides = side_of(cands, width, cfg)
+        results = {}
+        for side, name in ((1, "left"), (-1, "right")):
+            results[name] = self._side(prep, cands.take(np.flatnonzero(sides == side)), side)
+        left, right = results["left"].fit, results["right"].fit
+        if left is not None and right is not None:
+            y = prep.y0 + prep.marks.shape[0] - 1.0
+            if segment_x_at(left.segment, y) >= segment_x_at(right.segment, y) - 2.0:
+                # both fits ended on the same marking (or crossed): keep the better supported
+                if left.support >= right.support:
+                    right, results["right"] = None, SideResult(None, "same marking as left")
+                else:
+                    left, results["left"] = None, SideResult(None, "same marking as right")
+        roi_h = prep.marks.shape[0]
+        conf = [min(1.0, f.support / (0.5 * roi_h)) for f in (left, right) if f is not None]
+        confidence = float(np.mean(conf)) * len(conf) / 2.0 if conf else 0.0
+        reason = f"left: {results['left'].reason}; right: {results['right'].reason}"
+        return LaneBoundaries(None if left is None else left.segment,
+                              None if right is None else right.segment, confidence, reason)
+
+    def _side(self, prep: Prepared, cands: Candidates, side: int) -> SideResult:
+        cfg = self.cfg
+        width, _ = prep.image_size
+        name = "left" if side > 0 else "right"
+        if len(cands) == 0:
+            return SideResult(None, "no line with this slope sign")
+        roi_box = (0.0, float(prep.y0), width - 1.0, prep.y0 + prep.marks.shape[0] - 1.0)
+        frac = np.zeros(len(cands))
+        for i in range(len(cands)):
+            seg = clip_line(float(cands.angle[i]), float(cands.x_ref[i]), cands.y_ref, roi_box)
+            frac[i] = 0.0 if seg is None else fraction_in_half(seg, width, name)
+        cands = cands.take(np.flatnonzero(frac >= cfg.side_fraction - 1e-9))
+        if len(cands) == 0:
+            return SideResult(None, "positional filter removed all")
+        height = prep.image_size[1]
+        x_h = cands.x_at(cfg.horizon * (height - 1)) / width
+        cands = cands.take(np.flatnonzero((x_h >= cfg.vp_band[0]) & (x_h <= cfg.vp_band[1])))
+        if len(cands) == 0:
+            return SideResult(None, "vanishing-point prior removed all")
+        ang = np.degrees(np.abs(cands.angle))
+        cands = cands.take(refine(ang, cfg.angle_narrow, cfg.angle_max, cfg.refine_steps))
+        if len(cands) == 0:
+            return SideResult(None, "slope thresholds removed all")
+        inward = inwardness(cands, width, side)
+        keep = refine(inward, cfg.intercept_narrow, cfg.intercept_max, cfg.refine_steps)
+        cands = cands.take(keep)
+        if len(cands) == 0:
+            return SideResult(None, "intercept thresholds removed all")
+        inward = inwardness(cands, width, side)
+        order = np.argsort(-cands.weight, kind="stable")
+        if cfg.cluster_inner and len(cands) > 1:
+            inner = inward >= inward.mean() - 1e-9
+            order = np.concatenate([order[inner[order]], order[~inner[order]]])
+        tried = 0
+        used = np.zeros(len(cands), bool)
+        for i in order:
+            if used[i]:
+                continue
+            near = self._near(cands, int(i), width, prep.marks.shape[0])
+            used |= near
+            w = cands.weight[near]
+            angle = float(np.average(cands.angle[near], weights=w))
+            x_ref = float(np.average(cands.x_ref[near], weights=w))
+            fit = fit_marking(prep, angle, x_ref, cands.y_ref, cfg)
+            if fit is not None and not self._plausible(fit.segment, width, height, name):
+                fit = None
+            if fit is not None:
+                return SideResult(fit, f"{int(near.sum())} lines merged, marking fit on "
+                                       f"{fit.support} profiles")
+            tried += 1
+            if tried >= 4:
+                break
+        return SideResult(None, "no marking along the candidate lines")
+
+    def _plausible(self, seg: Segment, width: int, height: int, name: str) -> bool:
+        """The fitted segment still passes the slope-sign, angle and vanishing-point tests."""
+        cfg = self.cfg
+        a = math.degrees(math.atan2(seg[2] - seg[0], seg[1] - seg[3]))
+        if abs(a) >= cfg.vertical_band_deg and (a > 0) != (name == "left"):
+            return False
+        if not cfg.angle_max[0] - 1.0 <= abs(a) <= cfg.angle_max[1] + 1.0:
+            return False
+        x_h = segment_x_at(seg, cfg.horizon * (height - 1)) / width
+        return cfg.vp_band[0] <= x_h <= cfg.vp_band[1]
+
+    def _near(self, cands: Candidates, i: int, width: int, roi_h: int) -> np.ndarray:
+        """Candidates that are near-duplicates of line ``i`` (same marking)."""
+        da = np.abs(cands.angle - cands.angle[i])
+        # compare columns in the middle of the ROI, not at its bottom (far for flat lines)
+        x_mid = cands.x_at(cands.y_ref - 0.25 * roi_h)
+        dx = np.abs(x_mid - x_mid[i])
+        return (da <= math.radians(3.0)) & (dx <= max(4.0, self.cfg.ridge_halfwidth * width))
+
+
+def check_image(image: np.ndarray | None) -> str:
+    """Empty string for a usable image, else why it is not (the frame gets no boundaries)."""
+    if image is None:
+        return "no image"
+    if not isinstance(image, np.ndarray) or image.ndim not in (2, 3):
+        return "not an image array"
+    h, w = image.shape[:2]
+    if h < MIN_IMAGE_SIDE or w < MIN_IMAGE_SIDE:
+        return f"image too small ({w}x{h})"
+    if image.ndim == 3 and image.shape[2] not in (1, 3, 4):
+        return f"unsupported channel count {image.shape[2]}"
+    if image.dtype != np.uint8 and not np.all(np.isfinite(image)):
+        return "image has non-finite values"
+    return ""

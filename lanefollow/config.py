@@ -1,0 +1,222 @@
+"""Settings of the lane follower: one frozen dataclass, loadable from TOML presets.
+
+Defaults describe the 1:8 kart of the seed study (Part 2): 848x480 images, centre camera 19 cm
+above the ground, lanes 120 cm wide (the UTrack athletics lanes). Presets in
+``lanefollow/presets/*.toml`` override them per camera/scene (``kart`` is the default, ``gokart``
+the 60 cm camera of the SDC go-kart, ``road`` a highway dash-cam, ``tape`` a small RC car on an
+orange-tape track). A preset file may group keys in ``[sections]``; the section names are for
+people only, every key must be a field of :class:`LaneConfig`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from lanefollow import LaneError
+
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
+
+Rect = tuple[float, float, float, float]  # x0, y0, x1, y1 as fractions of width/height
+
+
+@dataclass(frozen=True)
+class LaneConfig:
+    # --- camera and scene geometry -------------------------------------------------------
+    width: int = 848                    # seed study Part 2: images captured at 848x480
+    height: int = 480
+    camera_height_cm: float = 19.0      # seed study Part 2: camera centre 19 cm above ground
+    lane_width_cm: float = 120.0        # seed study Part 2: UTrack lanes are 120 cm wide
+    hfov_deg: float = 90.0              # used only when the source gives no intrinsics
+    pitch_deg: float = 0.0              # camera pitched down by this angle
+    wheelbase_cm: float = 32.0          # 1:8 kart, for the bicycle-model ideal steer
+    max_wheel_angle_deg: float = 25.0   # wheel angle at |steer| = 1
+
+    # --- pre-processing (seed Part 2: grey, CLAHE, Gaussian blur, dilation, Canny) -------------
+    channel: str = "grey"               # grey | red_minus_blue | white_yellow
+    clahe_clip: float = 2.0
+    clahe_tile: int = 8
+    blur_ksize: int = 5
+    dilate_ksize: int = 3
+    canny_low: int = 40
+    canny_high: int = 120
+    roi_top: float = 0.5                # region of interest: rows [roi_top*H, roi_bottom*H)
+    roi_bottom: float = 1.0
+    exclude: tuple[Rect, ...] = ()      # rectangles masked out (car body, bonnet)
+    process_scale: float = 1.0          # Hough on a downscaled ROI (refinement stays full size)
+
+    # --- line extraction --------------------------------------------------------------------
+    hough: str = "standard"             # standard (cv2.HoughLines) | probabilistic (HoughLinesP)
+    hough_rho: float = 1.0
+    hough_theta_deg: float = 1.0
+    hough_votes: float = 0.12           # vote threshold as a fraction of the ROI height
+    hough_max_lines: int = 60
+    hough_min_length: float = 0.06      # probabilistic only, fraction of the ROI height
+    hough_max_gap: float = 0.04
+
+    # --- filtering and iterative refinement (seed Part 2, Fig. 7) ---------------------------
+    # A line's angle is measured from the image vertical, positive when it leans right going
+    # up (a left boundary). Lines within `vertical_band_deg` of vertical are sided by position.
+    vertical_band_deg: float = 4.0
+    side_fraction: float = 1.0 / 3.0    # seed: >= 1/3 of a boundary lies in its own half
+    angle_narrow: tuple[float, float] = (55.0, 80.0)   # |angle| band tried first
+    angle_max: tuple[float, float] = (20.0, 88.0)      # ... widened step by step up to this
+    # Intercept: x where the line meets the bottom ROI row, as a fraction of the width,
+    # mirrored for the right side (0 = own image border, 0.5 = centre).
+    intercept_narrow: tuple[float, float] = (-1.0, 0.45)
+    intercept_max: tuple[float, float] = (-3.0, 0.6)
+    refine_steps: int = 4
+    # Vanishing-point prior: extended to the horizon row (fraction of the height), a boundary
+    # meets it within this band of columns (fractions of the width). (-9, 9) disables it.
+    horizon: float = 0.5
+    vp_band: tuple[float, float] = (0.1, 0.9)
+    cluster_inner: bool = True          # keep lines at or inside the mean intercept
+
+    # --- sub-pixel fit of the marking centre -------------------------------------------------
+    ridge_halfwidth: float = 0.035      # half-width of the perpendicular profile, x width
+    ridge_min_contrast: float = 12.0    # marking minus background (channel units)
+    ridge_min_support: float = 0.08     # valid samples along the line, fraction of ROI height
+    ridge_max_width: float = 0.6        # marking width at most this fraction of the window
+    ridge_max_rms: float = 1.0          # rms of the centres about the fitted line (px)
+    straight_tol_px: float = 1.0        # keep the near part that a line fits within this
+    min_length: float = 0.08            # fraction of the ROI height
+
+    # --- steering (seed Part 2, Eq. 1) --------------------------------------------------------
+    steer_method: str = "intercept"     # intercept | vanishing
+    missing_boundary: str = "width"     # width (exact) | sum (theta1+theta2 const) | extreme (seed)
+    angle_sum_source: str = "learn"     # geometry | learn (running mean over 2-boundary frames)
+    angle_sum_deg: float = 0.0          # 0 = compute from the camera geometry
+    s_max_deg: float = 30.0             # steer = angle difference / s_max, clipped to [-1, 1]
+    steer_gain: float = 1.0
+    kalman_bridge: int = 8              # frames a lost boundary is predicted before giving up
+    kalman_process: float = 4.0         # px per frame (random-walk velocity)
+    kalman_measure: float = 2.0         # px
+
+    # --- off-track avoidance (side cameras, seed Part 1/2) -----------------------------------
+    ros_left: Rect = (0.0, 0.55, 1.0, 1.0)      # region of search in the left camera
+    ros_right: Rect = (0.0, 0.55, 1.0, 1.0)
+    ros_inner_left: str = "right"       # side of the left camera's ROS nearest the kart
+    ros_inner_right: str = "left"
+    offtrack_gain: float = 1.0
+    side_channel: str = "grey"
+
+    # --- fusion and throttle -------------------------------------------------------------------
+    both_sides_rule: str = "right"      # seed: when both side values are non-zero, S_Right wins
+    throttle_straight: float = 0.35
+    throttle_turn: float = 0.2          # seed: slower throttle in turns
+    turn_threshold: float = 0.25
+    hold_frames: int = 5                # seed Part 1: reuse the last steer a few frames, then stop
+    check_size: bool = True             # the live pipeline refuses centre frames not WxH
+
+    def __post_init__(self) -> None:
+        choices = {"channel": ("grey", "red_minus_blue", "white_yellow"),
+                   "side_channel": ("grey", "red_minus_blue", "white_yellow"),
+                   "hough": ("standard", "probabilistic"),
+                   "steer_method": ("intercept", "vanishing"),
+                   "missing_boundary": ("width", "sum", "extreme"),
+                   "angle_sum_source": ("geometry", "learn"),
+                   "both_sides_rule": ("right", "left", "larger", "cancel"),
+                   "ros_inner_left": ("left", "right", "top", "bottom"),
+                   "ros_inner_right": ("left", "right", "top", "bottom")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise LaneError(f"{name} must be one of {', '.join(allowed)}, "
+                                f"got {getattr(self, name)!r}")
+        if not 0.0 <= self.roi_top < self.roi_bottom <= 1.0:
+            raise LaneError(f"need 0 <= roi_top < roi_bottom <= 1, got {self.roi_top}, "
+                            f"{self.roi_bottom}")
+        if self.width <= 0 or self.height <= 0 or self.camera_height_cm <= 0:
+            raise LaneError("width, height and camera_height_cm must be positive")
+        if self.s_max_deg <= 0 or self.refine_steps < 1:
+            raise LaneError("s_max_deg must be positive and refine_steps >= 1")
+
+    # --- derived geometry ----------------------------------------------------------------------
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        """(fx, fy, cx, cy) of the nominal camera (square pixels, centred principal point)."""
+        fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+        return fx, fx, (self.width - 1) / 2.0, (self.height - 1) / 2.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+_FIELDS = {f.name: f for f in fields(LaneConfig)}
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    if isinstance(default, tuple):
+        if name == "exclude":
+            return tuple(tuple(float(v) for v in r) for r in value)
+        return tuple(float(v) for v in value)
+    if isinstance(default, bool):
+        return bool(value)
+    if isinstance(default, int) and not isinstance(default, bool):
+        return int(value)
+    if isinstance(default, float):
+        return float(value)
+    return str(value)
+
+
+def _flatten(d: dict[str, Any], path: Path | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, path))
+        elif k in _FIELDS:
+            out[k] = v
+        else:
+            raise LaneError(f"unknown lane setting {k!r}", path)
+    return out
+
+
+def with_overrides(cfg: LaneConfig, values: dict[str, Any], path: Path | None = None) -> LaneConfig:
+    """A copy of ``cfg`` with ``values`` (names of fields, values converted to the field's type)."""
+    changes = {}
+    for k, v in _flatten(values, path).items():
+        try:
+            changes[k] = _coerce(k, v, getattr(cfg, k))
+        except (TypeError, ValueError) as e:
+            raise LaneError(f"bad value for {k}: {v!r} ({e})", path) from None
+    return replace(cfg, **changes)
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+
+
+def load_config(preset: str | Path | None = None, **overrides: Any) -> LaneConfig:
+    """Defaults, then a preset (a name in ``presets/`` or a TOML path), then ``overrides``."""
+    cfg = LaneConfig()
+    if preset is not None:
+        p = Path(preset)
+        if not p.suffix:
+            p = PRESET_DIR / f"{preset}.toml"
+            if not p.is_file():
+                raise LaneError(f"unknown preset {preset!r}; known: {', '.join(preset_names())}")
+        if not p.is_file():
+            raise LaneError("no such preset file", p)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise LaneError(f"cannot read preset: {e}", p) from None
+        cfg = with_overrides(cfg, data, p)
+    if overrides:
+        cfg = with_overrides(cfg, overrides)
+    return cfg
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` from the command line, values parsed as TOML scalars/arrays."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise LaneError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = tomllib.loads(f"x = {v.strip()}")["x"]
+        except tomllib.TOMLDecodeError:
+            out[k.strip()] = v.strip()
+    return out

@@ -1,0 +1,123 @@
+"""Pre-processing of one camera image: crop to the region of interest first (everything after
+that costs in proportion to the ROI), then a marking channel, CLAHE against shadows and glare,
+Gaussian blur, dilation for weak edges, and Canny (seed study Part 2, Fig. 6)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from lanefollow.config import LaneConfig, Rect
+
+
+def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
+    """An 8-bit image in which lane markings are bright.
+
+    ``grey``: luminance. ``red_minus_blue``: R - B, bright for orange/red tape on a white or grey
+    floor. ``white_yellow``: the larger of luminance and 2((R+G)/2 - B), so yellow paint, which is
+    dark in grey on light asphalt, stands out like white paint.
+    """
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.dtype != np.uint8:
+        image = np.clip(np.nan_to_num(image), 0, 255).astype(np.uint8)
+    if image.ndim == 2:
+        return image
+    img = image
+    if img.shape[2] == 4:
+        img = img[:, :, :3]
+    if channel == "grey":
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    b, g, r = cv2.split(img)
+    if channel == "red_minus_blue":
+        return cv2.subtract(r, b)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    yellow = cv2.subtract(cv2.addWeighted(r, 0.5, g, 0.5, 0.0), b)
+    return cv2.max(grey, cv2.add(yellow, yellow))
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """The ROI of one image after pre-processing.
+
+    ``marks`` is the smoothed marking channel of the ROI at full resolution (float32, for the
+    sub-pixel fit), ``edges`` the Canny map (at ``scale`` of full resolution), ``y0`` the image row
+    of the ROI's first row, ``x0`` its first column.
+    """
+
+    marks: np.ndarray
+    edges: np.ndarray
+    y0: int
+    x0: int
+    scale: float
+    image_size: tuple[int, int]  # (width, height) of the full image
+
+
+def roi_rows(height: int, cfg: LaneConfig) -> tuple[int, int]:
+    y0 = int(round(cfg.roi_top * height))
+    y1 = max(y0 + 2, int(round(cfg.roi_bottom * height)))
+    return y0, min(y1, height)
+
+
+def exclusion_mask(shape: tuple[int, int], rects: tuple[Rect, ...], width: int, height: int,
+                   x0: int, y0: int, scale: float) -> np.ndarray | None:
+    """255 where the (scaled) ROI may hold markings, 0 inside the excluded rectangles."""
+    if not rects:
+        return None
+    mask = np.full(shape, 255, np.uint8)
+    for fx0, fy0, fx1, fy1 in rects:
+        a = int(np.floor((fx0 * width - x0) * scale))
+        b = int(np.floor((fy0 * height - y0) * scale))
+        c = int(np.ceil((fx1 * width - x0) * scale))
+        d = int(np.ceil((fy1 * height - y0) * scale))
+        mask[max(b, 0):max(d, 0), max(a, 0):max(c, 0)] = 0
+    return mask
+
+
+class Preprocessor:
+    """Holds the CLAHE object and kernels so each frame only runs the OpenCV calls."""
+
+    def __init__(self, cfg: LaneConfig, channel: str | None = None,
+                 region: Rect | None = None) -> None:
+        self.cfg = cfg
+        self.channel = channel or cfg.channel
+        self.region = region  # a sub-rectangle (fractions) instead of the ROI rows
+        self.clahe = (cv2.createCLAHE(clipLimit=cfg.clahe_clip,
+                                      tileGridSize=(cfg.clahe_tile, cfg.clahe_tile))
+                      if cfg.clahe_clip > 0 else None)
+        k = max(1, cfg.dilate_ksize)
+        self.kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k > 1 else None
+        b = cfg.blur_ksize
+        self.blur = b + 1 - b % 2 if b > 1 else 0
+
+    def crop_box(self, width: int, height: int) -> tuple[int, int, int, int]:
+        if self.region is not None:
+            fx0, fy0, fx1, fy1 = self.region
+            x0, x1 = int(round(fx0 * width)), int(round(fx1 * width))
+            y0, y1 = int(round(fy0 * height)), int(round(fy1 * height))
+            return max(x0, 0), max(y0, 0), min(max(x1, x0 + 2), width), min(max(y1, y0 + 2), height)
+        y0, y1 = roi_rows(height, self.cfg)
+        return 0, y0, width, y1
+
+    def run(self, image: np.ndarray) -> Prepared:
+        h, w = image.shape[:2]
+        x0, y0, x1, y1 = self.crop_box(w, h)
+        chan = to_channel(image[y0:y1, x0:x1], self.channel)
+        if self.clahe is not None:
+            chan = self.clahe.apply(chan)
+        if self.blur:
+            chan = cv2.GaussianBlur(chan, (self.blur, self.blur), 0)
+        marks = chan.astype(np.float32)
+        scale = float(self.cfg.process_scale)
+        small = chan
+        if scale != 1.0:
+            small = cv2.resize(chan, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        if self.kernel is not None:
+            small = cv2.dilate(small, self.kernel)
+        edges = cv2.Canny(small, self.cfg.canny_low, self.cfg.canny_high)
+        mask = exclusion_mask(edges.shape, self.cfg.exclude, w, h, x0, y0, scale)
+        if mask is not None:
+            edges = cv2.bitwise_and(edges, mask)
+        return Prepared(marks=marks, edges=edges, y0=y0, x0=x0, scale=scale, image_size=(w, h))

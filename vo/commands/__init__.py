@@ -1,0 +1,1 @@
+"""Subcommands of `kartvo`, one module each (loaded lazily through entry points)."""

@@ -1,0 +1,155 @@
+"""``VOConfig``: every setting of the monocular VO pipeline, with defaults and their sources.
+
+Load one from TOML (:meth:`VOConfig.from_toml`, values at the top level or under ``[vo]``) and
+override single values (:meth:`VOConfig.replace`, e.g. from command-line options). Unknown keys
+and out-of-range values raise :class:`vo.errors.VOError` naming the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from vo.errors import VOError
+
+FEATURE_TYPES = ("orb", "sift", "rootsift")
+MATCHER_TYPES = ("bf", "flann", "klt")
+ESSENTIAL_METHODS = ("magsac", "ransac")
+
+
+@dataclass(frozen=True)
+class VOConfig:
+    # ---- features -------------------------------------------------------------------------
+    features: str = "sift"            # orb | sift | rootsift
+    # Spread beats many (seed study): ~1000 features bucketed on a grid were as accurate as 3000
+    # unbucketed ones and ~3x cheaper to match.
+    n_features: int = 1000
+    grid_rows: int = 4                # grid for the per-cell feature budget
+    grid_cols: int = 8
+    # SIFT is detected on a half-size image: its first octave is then the full-size image (as
+    # with Lowe's "no doubling" variant), 3-4x faster at the same trajectory accuracy on KITTI.
+    # ``None`` = per-feature default (sift/rootsift 0.5, orb 1.0).
+    detect_scale: float | None = None
+    orb_fast_threshold: int = 12
+    # ---- correspondences --------------------------------------------------------------------
+    matcher: str = "bf"               # bf | flann | klt
+    ratio: float = 0.7                # Lowe ratio test; seed study value 0.7, settable 0.5-0.95
+    mutual: bool = False              # also require the reverse best match
+    # Descriptor matches are refined to sub-pixel by aligning the keyframe patch (1 KLT level);
+    # this recovers the accuracy lost by detecting SIFT on the half-size image.
+    refine_matches: bool = True
+    refine_window: int = 11
+    klt_window: int = 21              # KLT window (px) and pyramid levels
+    klt_levels: int = 3
+    klt_fb_max_px: float = 1.0        # forward-backward check
+    klt_min_tracks: int = 300         # re-detect (new keyframe) below this many live tracks
+    # ---- relative pose ------------------------------------------------------------------------
+    essential_method: str = "magsac"  # magsac (cv2.USAC_MAGSAC) | ransac
+    essential_threshold_px: float = 1.0
+    essential_prob: float = 0.999
+    min_inliers: int = 30             # fewer = degenerate frame
+    init_parallax_px: float = 12.0    # rotation-compensated median flow needed to start the map
+    # ---- map, PnP, keyframes ------------------------------------------------------------------
+    pnp_threshold_px: float = 2.0
+    pnp_iterations: int = 100
+    min_pnp_points: int = 20
+    kf_min_tracked_ratio: float = 0.6   # new keyframe when fewer of the keyframe's points track
+    kf_min_points: int = 120            # ... or fewer than this many map points are seen
+    kf_parallax_px: float = 30.0        # ... or the median flow since the keyframe exceeds this
+    kf_max_gap: int = 15                # ... or this many frames passed
+    tri_min_angle_deg: float = 0.5      # triangulation: minimum ray angle
+    tri_max_reproj_px: float = 2.0
+    # ---- bundle adjustment ------------------------------------------------------------------
+    ba_window: int = 5                  # keyframes in the sliding window (0 = no BA)
+    ba_iterations: int = 6
+    ba_huber_px: float = 1.5
+    # ---- absolute scale ---------------------------------------------------------------------
+    # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).
+    camera_height: float | None = None
+    ground_max_tilt_deg: float = 25.0   # allowed angle between plane normal and camera y axis
+    ground_min_points: int = 15
+    # ---- misc ---------------------------------------------------------------------------------
+    max_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self, path: str | Path | None = None) -> None:
+        def bad(msg: str) -> None:
+            raise VOError(msg, path)
+
+        if self.features not in FEATURE_TYPES:
+            bad(f"features must be one of {', '.join(FEATURE_TYPES)}, got {self.features!r}")
+        if self.matcher not in MATCHER_TYPES:
+            bad(f"matcher must be one of {', '.join(MATCHER_TYPES)}, got {self.matcher!r}")
+        if self.essential_method not in ESSENTIAL_METHODS:
+            bad(f"essential_method must be one of {', '.join(ESSENTIAL_METHODS)}")
+        if not 0.5 <= self.ratio <= 0.95:
+            bad(f"ratio must be in [0.5, 0.95], got {self.ratio}")
+        if self.n_features < 50:
+            bad(f"n_features must be at least 50, got {self.n_features}")
+        if self.grid_rows < 1 or self.grid_cols < 1:
+            bad("grid_rows and grid_cols must be at least 1")
+        if self.detect_scale is not None and not 0.2 <= self.detect_scale <= 2.0:
+            bad(f"detect_scale must be in [0.2, 2], got {self.detect_scale}")
+        if self.camera_height is not None and not self.camera_height > 0:
+            bad(f"camera_height must be positive (metres), got {self.camera_height}")
+        if self.max_frames is not None and self.max_frames < 1:
+            bad(f"max_frames must be at least 1, got {self.max_frames}")
+        if self.ba_window < 0 or self.ba_window == 1 or self.ba_window == 2:
+            bad("ba_window must be 0 (off) or at least 3 keyframes")
+
+    @property
+    def binary(self) -> bool:
+        return self.features == "orb"
+
+    @property
+    def effective_detect_scale(self) -> float:
+        if self.detect_scale is not None:
+            return float(self.detect_scale)
+        return 0.5 if self.features in ("sift", "rootsift") else 1.0
+
+    def replace(self, **changes: Any) -> VOConfig:
+        """A copy with ``changes`` applied; ``None`` values are ignored (unset CLI options)."""
+        changes = {k: v for k, v in changes.items() if v is not None}
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise VOError(f"unknown VO setting(s): {', '.join(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], path: str | Path | None = None) -> VOConfig:
+        names = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise VOError(f"unknown VO setting(s): {', '.join(unknown)}", path)
+        try:
+            cfg = cls(**values)
+        except VOError as e:
+            raise VOError(e.message, path) from None
+        except TypeError as e:
+            raise VOError(f"bad VO settings: {e}", path) from None
+        return cfg
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> VOConfig:
+        """Settings from a TOML file: keys at the top level or in a ``[vo]`` table."""
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise VOError("config file not found", p) from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise VOError(f"cannot read config: {e.__class__.__name__}", p) from None
+        except tomllib.TOMLDecodeError as e:
+            raise VOError(f"not valid TOML: {e}", p) from None
+        if isinstance(data.get("vo"), dict):
+            data = data["vo"]
+        return cls.from_dict(data, p)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)

@@ -1,0 +1,413 @@
+"""Monocular visual odometry: keyframes, a triangulated local map and 3D-2D tracking.
+
+Per frame: correspondences to the current keyframe (descriptor matching, or KLT tracks seeded in
+the keyframe), then the camera pose by PnP RANSAC against the keyframe's map points. A new
+keyframe is made when too few map points are still seen or the parallax has grown; it
+triangulates the correspondences that have no map point yet, so every new point lives in the
+scale of the old ones and the trajectory is consistent up to one global scale. A sliding-window
+bundle adjustment refines the last keyframes and their points; with a known camera height the
+ground plane under the camera fixes the absolute scale.
+
+Before the map exists (too little parallax from the first frame) frames get the rotation only;
+frames that cannot be tracked (no features, no overlap) are filled with the constant-velocity
+prediction and counted in the statistics.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vo.ba import adjust_window
+from vo.camera import PinholeCamera
+from vo.config import VOConfig
+from vo.features import FeatureExtractor, Features
+from vo.matching import DescriptorMatcher
+from vo.pose import inv_T, make_T, relative_pose, rotation_parallax, solve_pnp, triangulate
+from vo.tracking import KLTTracker, occupancy_mask
+from vo.trajectory import Trajectory
+from vo.vomap import FrameRecord, Keyframe, MapPoints
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class VOStats:
+    frames: int = 0
+    keyframes: int = 0
+    inliers: list[int] = field(default_factory=list)         # per frame (PnP or E inliers)
+    matches_before: list[int] = field(default_factory=list)  # per frame, before ratio test
+    matches_after: list[int] = field(default_factory=list)   # per frame, after ratio test
+    status: list[str] = field(default_factory=list)
+    failed: list[int] = field(default_factory=list)          # frames filled by prediction
+    seconds: float = 0.0                                     # processing time, no I/O
+
+    @property
+    def ms_per_frame(self) -> float:
+        return 1000.0 * self.seconds / max(self.frames, 1)
+
+    def summary(self) -> dict[str, float | int]:
+        inl = np.array(self.inliers, dtype=float)
+        return {
+            "frames": self.frames, "keyframes": self.keyframes, "failures": len(self.failed),
+            "median_inliers": float(np.median(inl)) if len(inl) else 0.0,
+            "min_inliers": int(inl.min()) if len(inl) else 0,
+            "mean_matches_before_ratio": float(np.mean(self.matches_before or [0])),
+            "mean_matches_after_ratio": float(np.mean(self.matches_after or [0])),
+            "ms_per_frame": round(self.ms_per_frame, 2),
+        }
+
+
+@dataclass
+class VOResult:
+    trajectory: Trajectory
+    stats: VOStats
+
+
+class MonocularVO:
+    """Feed frames with :meth:`process`; read the result with :meth:`trajectory`."""
+
+    def __init__(self, camera: PinholeCamera, config: VOConfig | None = None) -> None:
+        self.cfg = cfg = config or VOConfig()
+        self.camera = camera
+        self.K = camera.K
+        self.klt_mode = cfg.matcher == "klt"
+        self.extractor = FeatureExtractor(cfg.features, cfg.n_features,
+                                          (cfg.grid_rows, cfg.grid_cols),
+                                          cfg.effective_detect_scale, cfg.orb_fast_threshold)
+        self.matcher = None if self.klt_mode else DescriptorMatcher(
+            cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)
+        self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px)
+        self.refiner = (KLTTracker(cfg.refine_window, 1, cfg.klt_fb_max_px)
+                        if cfg.refine_matches and not self.klt_mode else None)
+        self._kf_pyr = None
+        self.map = MapPoints()
+        self.kfs: dict[int, Keyframe] = {}
+        self.kf: Keyframe | None = None
+        self.initialised = False
+        self.records: list[FrameRecord] = []
+        self.stats = VOStats()
+        self._last_T: list[tuple[int, np.ndarray]] = []   # (frame, T_cw) of tracked frames
+        self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # before the map exists
+        # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
+        self._pyr = None
+        self._trk_raw = np.zeros((0, 2))
+        self._trk_kf = np.zeros(0, dtype=np.int64)
+        self._kf_hooks: list[Callable[[MonocularVO, Keyframe], None]] = []
+        if cfg.ba_window:
+            self._kf_hooks.append(_local_ba)
+
+    # ---- public ---------------------------------------------------------------------------
+    def process(self, image: np.ndarray, timestamp: float) -> FrameRecord:
+        t0 = time.perf_counter()
+        rec = self._process(image, float(timestamp))
+        self.records.append(rec)
+        st = self.stats
+        st.frames += 1
+        st.inliers.append(rec.inliers)
+        st.matches_before.append(rec.matches_before)
+        st.matches_after.append(rec.matches_after)
+        st.status.append(rec.status)
+        if rec.status == "filled":
+            st.failed.append(len(self.records) - 1)
+        st.seconds += time.perf_counter() - t0
+        return rec
+
+    def trajectory(self) -> Trajectory:
+        """Camera-to-world poses, one per processed frame (keyframe poses as last refined)."""
+        poses = np.empty((len(self.records), 4, 4))
+        for i, r in enumerate(self.records):
+            poses[i] = inv_T(r.T_rel @ self.kfs[r.kf_id].T_cw)
+        return Trajectory(np.array([r.timestamp for r in self.records]), poses)
+
+    # ---- correspondences ------------------------------------------------------------------
+    def _observe(self, image: np.ndarray) -> _Obs:
+        if self.klt_mode:
+            pyr = self.klt.prepare(image)
+            if self.kf is None or self._pyr is None or len(self._trk_raw) == 0:
+                return _Obs.nothing(pyr=pyr)
+            tr = self.klt.track(self._pyr, pyr, self._trk_raw)
+            raw = tr.xy[tr.ok]
+            return _Obs(None, None, np.arange(len(raw)), self._trk_kf[tr.ok],
+                        self.camera.undistort_points(raw), raw, len(self._trk_raw),
+                        int(tr.ok.sum()), pyr)
+        feats = self.extractor.extract(image)
+        feats_u = self.camera.undistort_points(feats.xy)
+        pyr = self.refiner.prepare(image) if self.refiner is not None else None
+        if self.kf is None or len(feats) == 0 or self.kf.desc is None:
+            return _Obs.nothing(feats, feats_u, pyr)
+        m = self.matcher.match(feats.descriptors, self.kf.desc)
+        q, t = m.query_idx, m.train_idx
+        raw = feats.xy[q]
+        if pyr is not None and self._kf_pyr is not None and len(q):
+            # sub-pixel refinement: align each keyframe patch in this (full-size) image,
+            # starting at the matched keypoint, so the correspondence is patch-exact
+            tr = self.refiner.track(self._kf_pyr, pyr, self.kf.raw_xy[t], init=raw)
+            ok = tr.ok & (np.linalg.norm(tr.xy - raw, axis=1) < 2.5)
+            raw = np.where(ok[:, None], tr.xy, raw)
+            feats_u = feats_u.copy()
+            feats_u[q] = self.camera.undistort_points(raw)
+            feats = Features(feats.xy.copy(), feats.descriptors, feats.response)
+            feats.xy[q] = raw
+        return _Obs(feats, feats_u, q, t, feats_u[q], raw, m.n_candidates, m.n_after_ratio,
+                    pyr)
+
+    # ---- main step --------------------------------------------------------------------------
+    def _process(self, image: np.ndarray, ts: float) -> FrameRecord:
+        cfg = self.cfg
+        ob = self._observe(image)
+        frame = len(self.records)
+        nb, na = ob.n_before, ob.n_after
+        if self.kf is None or (not self.initialised and len(self.kf.xy) == 0):
+            kf = self._new_keyframe(frame, self._predict(frame), ob, image, None, None)
+            if kf is None:
+                return self._filled(ts, nb, na)
+            return FrameRecord(kf.id, np.eye(4), ts, "keyframe", 0, nb, na)
+        kf = self.kf
+        if len(ob.kf_i) < max(cfg.min_inliers, 8):
+            return self._filled(ts, nb, na)
+        if not self.initialised:
+            return self._initialise(frame, ts, ob, image)
+        pids = kf.pids[ob.kf_i]
+        has = self.map.valid(pids)
+        pnp = solve_pnp(self.map.xyz[pids[has]], ob.p_cur[has], self.K,
+                        threshold=cfg.pnp_threshold_px, iterations=cfg.pnp_iterations,
+                        min_inliers=cfg.min_pnp_points)
+        if not pnp.ok:
+            return self._recover(frame, ts, ob, image)
+        T = pnp.T_cw
+        good = ~has
+        good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
+        sel = np.flatnonzero(good)
+        self._remember(frame, T)
+        R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
+        par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
+        n_seen = pnp.n_inliers
+        make_kf = (n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1)
+                   or n_seen < cfg.kf_min_points or par > cfg.kf_parallax_px
+                   or frame - kf.frame >= cfg.kf_max_gap
+                   or (self.klt_mode and len(sel) < cfg.klt_min_tracks))
+        if make_kf:
+            new = self._new_keyframe(frame, T, ob, image, sel, kf)
+            if new is not None:
+                return FrameRecord(new.id, np.eye(4), ts, "keyframe", n_seen, nb, na)
+        if self.klt_mode:
+            self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur[sel], ob.kf_i[sel]
+        return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "tracked", n_seen, nb, na)
+
+    # ---- pieces ---------------------------------------------------------------------------
+    def _filled(self, ts: float, n_before: int, n_after: int) -> FrameRecord:
+        """A frame that could not be tracked: the constant-velocity prediction, counted."""
+        T = self._predict(len(self.records))
+        if self.kf is None:
+            # nothing to refer to yet: a placeholder keyframe without features
+            kf = Keyframe(len(self.kfs), len(self.records), T, np.zeros((0, 2)),
+                          np.zeros((0, 2)), None, np.zeros(0, dtype=np.int64))
+            self.kfs[kf.id] = kf
+            self.kf = kf
+            return FrameRecord(kf.id, np.eye(4), ts, "filled", 0, n_before, n_after)
+        return FrameRecord(self.kf.id, T @ inv_T(self.kf.T_cw), ts, "filled", 0,
+                           n_before, n_after)
+
+    def _predict(self, frame: int) -> np.ndarray:
+        if not self._last_T:
+            return self.kf.T_cw.copy() if self.kf is not None else np.eye(4)
+        f1, T1 = self._last_T[-1]
+        if len(self._last_T) < 2 or not self.initialised:
+            return T1.copy()
+        f0, T0 = self._last_T[-2]
+        if f1 - f0 != 1:
+            return T1.copy()
+        step = T1 @ inv_T(T0)
+        T = T1.copy()
+        for _ in range(max(1, min(frame - f1, 5))):   # constant velocity, per missed frame
+            T = step @ T
+        return T
+
+    def _remember(self, frame: int, T: np.ndarray) -> None:
+        self._last_T = (self._last_T + [(frame, T.copy())])[-2:]
+
+    def _initialise(self, frame: int, ts: float, ob: _Obs, image: np.ndarray) -> FrameRecord:
+        cfg = self.cfg
+        kf = self.kf
+        nb, na = ob.n_before, ob.n_after
+        p_kf = kf.xy[ob.kf_i]
+        rel = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
+                            cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers,
+                            cfg.init_parallax_px)
+        if rel.kind == "failed":
+            return self._filled(ts, nb, na)
+        if rel.kind == "ok":
+            T = make_T(rel.R, rel.t) @ kf.T_cw
+            inl = rel.inliers
+            X, ok = triangulate(kf.T_cw, T, p_kf[inl], ob.p_cur[inl], self.K,
+                                cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
+            if ok.sum() >= max(cfg.min_pnp_points, 40):
+                # Before the map exists every keyframe sits at the origin, so scaling about
+                # the origin is safe: make the median depth in the first keyframe 10 units.
+                d = np.median((X[ok] @ kf.T_cw[:3, :3].T)[:, 2])
+                s = 10.0 / max(d, 1e-9)
+                T[:3, 3] *= s
+                ids = self.map.add(X[ok] * s)
+                sel = np.flatnonzero(inl)[ok]
+                kf.pids[ob.kf_i[sel]] = ids
+                self.initialised = True
+                self._remember(frame, T)
+                new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(inl), kf)
+                if new is not None:
+                    self._resolve_pending()
+                    return FrameRecord(new.id, np.eye(4), ts, "keyframe", int(ok.sum()), nb, na)
+        # rotation only (or not yet enough parallax): keep the rotation, invent no translation
+        T = make_T(rel.R, np.zeros(3)) @ kf.T_cw
+        self._remember(frame, T)
+        status = "rotation" if rel.kind == "rotation" else "init"
+        fading = (rel.n_inliers < 3 * cfg.min_inliers or len(ob.kf_i) < 0.3 * len(kf.xy)
+                  or (self.klt_mode and rel.n_inliers < cfg.klt_min_tracks))
+        if fading:
+            # the first keyframe is leaving the view: start again from this frame
+            self._pending.clear()
+            new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), None)
+            if new is not None:
+                return FrameRecord(new.id, np.eye(4), ts, status, rel.n_inliers, nb, na)
+        self._pending.append((frame, ob.kf_i.copy(), ob.p_cur.copy()))
+        if self.klt_mode:
+            sel = rel.inliers
+            self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur[sel], ob.kf_i[sel]
+        return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, status, rel.n_inliers, nb, na)
+
+    def _resolve_pending(self) -> None:
+        """Frames seen before the map existed: PnP against the first keyframe's points."""
+        for frame, kf_i, p_cur in self._pending:
+            rec = self.records[frame]
+            kf = self.kfs[rec.kf_id]
+            pids = kf.pids[kf_i]
+            has = self.map.valid(pids)
+            if has.sum() < self.cfg.min_pnp_points:
+                continue
+            pnp = solve_pnp(self.map.xyz[pids[has]], p_cur[has], self.K,
+                            threshold=self.cfg.pnp_threshold_px,
+                            min_inliers=self.cfg.min_pnp_points)
+            if pnp.ok:
+                rec.T_rel = pnp.T_cw @ inv_T(kf.T_cw)
+                rec.status = "tracked"
+        self._pending.clear()
+
+    def _recover(self, frame: int, ts: float, ob: _Obs, image: np.ndarray) -> FrameRecord:
+        """PnP failed: relative pose to the keyframe, scaled by the predicted motion."""
+        cfg = self.cfg
+        kf = self.kf
+        rel = relative_pose(kf.xy[ob.kf_i], ob.p_cur, self.K, cfg.essential_method,
+                            cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers, 2.0)
+        if rel.kind == "failed":
+            return self._filled(ts, ob.n_before, ob.n_after)
+        pred = self._predict(frame)
+        dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
+        T = make_T(rel.R, rel.t * dist) @ kf.T_cw
+        self._remember(frame, T)
+        new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), kf)
+        if new is None:
+            return self._filled(ts, ob.n_before, ob.n_after)
+        log.debug("frame %d: PnP failed, recovered from the essential matrix (%s)", frame,
+                  rel.kind)
+        return FrameRecord(new.id, np.eye(4), ts, "keyframe", rel.n_inliers, ob.n_before,
+                           ob.n_after)
+
+    def _new_keyframe(self, frame: int, T: np.ndarray, ob: _Obs, image: np.ndarray,
+                      sel: np.ndarray | None, prev: Keyframe | None) -> Keyframe | None:
+        """Make the current frame a keyframe; triangulate its unmapped matches with ``prev``.
+
+        ``sel`` picks the correspondences (to ``prev``) that are kept.
+        """
+        cfg = self.cfg
+        sel = np.zeros(0, dtype=np.int64) if sel is None else np.asarray(sel, dtype=np.int64)
+        if self.klt_mode:
+            keep_raw, keep_u = ob.raw_cur[sel], ob.p_cur[sel]
+            mask = occupancy_mask(image.shape, keep_raw, radius=max(4, self.klt.win[0] // 2))
+            want = cfg.n_features - len(keep_raw)
+            f_raw = (self.extractor.detect(image, mask, n=want).xy if want > 0
+                     else np.zeros((0, 2)))
+            raw = np.vstack((keep_raw, f_raw))
+            xy = np.vstack((keep_u, self.camera.undistort_points(f_raw)))
+            desc = None
+            cur_idx = np.arange(len(sel))        # index in the new keyframe of each kept corr
+        else:
+            raw, xy, desc = ob.feats.xy, ob.feats_u, ob.feats.descriptors
+            cur_idx = ob.cur_idx[sel]
+        if len(xy) < max(cfg.min_inliers, 8):
+            return None
+        pids = np.full(len(xy), -1, dtype=np.int64)
+        if prev is not None and len(sel):
+            kf_i, p_cur = ob.kf_i[sel], ob.p_cur[sel]
+            old = prev.pids[kf_i]
+            has = self.map.valid(old)
+            pids[cur_idx[has]] = old[has]
+            if self.initialised and (~has).any():
+                X, ok = triangulate(prev.T_cw, T, prev.xy[kf_i[~has]], p_cur[~has], self.K,
+                                    cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
+                if ok.any():
+                    ids = self.map.add(X[ok])
+                    j = np.flatnonzero(~has)[ok]
+                    pids[cur_idx[j]] = ids
+                    prev.pids[kf_i[j]] = ids
+        kf = Keyframe(len(self.kfs), frame, T.copy(), xy, raw, desc, pids)
+        self.kfs[kf.id] = kf
+        self.kf = kf
+        self.stats.keyframes += 1
+        self._kf_pyr = ob.pyr
+        if self.klt_mode:
+            self._pyr = ob.pyr
+            self._trk_raw, self._trk_kf = raw.copy(), np.arange(len(raw))
+        if self.initialised:
+            for hook in self._kf_hooks:
+                hook(self, kf)
+        return kf
+
+
+@dataclass
+class _Obs:
+    """One frame's correspondences to the current keyframe."""
+
+    feats: Features | None       # descriptor mode: this frame's features (all of them)
+    feats_u: np.ndarray | None   # ... undistorted
+    cur_idx: np.ndarray          # per correspondence: index into feats (KLT: into the tracks)
+    kf_i: np.ndarray             # per correspondence: keyframe feature index
+    p_cur: np.ndarray            # per correspondence: undistorted pixel in this frame
+    raw_cur: np.ndarray          # per correspondence: raw pixel in this frame
+    n_before: int = 0
+    n_after: int = 0
+    pyr: np.ndarray | None = None  # this frame's grey image for LK
+
+    @staticmethod
+    def nothing(feats: Features | None = None, feats_u: np.ndarray | None = None,
+                pyr: np.ndarray | None = None) -> _Obs:
+        z = np.zeros(0, dtype=np.int64)
+        return _Obs(feats, feats_u, z, z.copy(), np.zeros((0, 2)), np.zeros((0, 2)), 0, 0, pyr)
+
+
+def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
+    """Sliding-window bundle adjustment over the last ``ba_window`` keyframes."""
+    ids = sorted(vo.kfs)[-vo.cfg.ba_window:]
+    window = [vo.kfs[i] for i in ids if len(vo.kfs[i].xy)]
+    adjust_window(window, vo.map, vo.K, n_fixed=2, iterations=vo.cfg.ba_iterations,
+                  huber_px=vo.cfg.ba_huber_px)
+
+
+def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = None,
+           progress: Callable[[Iterable], Iterable] | None = None) -> VOResult:
+    """Run :class:`MonocularVO` over ``frames`` (``vo.sources.Frame`` or (timestamp, image))."""
+    vo = MonocularVO(camera, config)
+    it = progress(frames) if progress is not None else frames
+    limit = vo.cfg.max_frames
+    for k, fr in enumerate(it):
+        if limit is not None and k >= limit:
+            break
+        if isinstance(fr, tuple):
+            ts, img = fr
+        else:
+            ts, img = fr.timestamp, fr.image
+        vo.process(img, ts)
+    return VOResult(vo.trajectory(), vo.stats)

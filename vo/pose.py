@@ -1,0 +1,206 @@
+"""Two-view and 3D-2D geometry: essential matrix + chirality, pure-rotation guard, triangulation,
+PnP. All pixel inputs are undistorted (see ``PinholeCamera.undistort_points``).
+
+Pose convention inside this module: ``T_cw`` maps world points into the camera frame
+(``x_c = R x_w + t``); a relative pose (R, t) maps camera-1 points into camera 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+METHODS = {"magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC}
+
+
+def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def inv_T(T: np.ndarray) -> np.ndarray:
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ t
+    return out
+
+
+def bearings(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unit rays (N×3) through undistorted pixels."""
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    x = np.column_stack(((p[:, 0] - K[0, 2]) / K[0, 0], (p[:, 1] - K[1, 2]) / K[1, 1],
+                         np.ones(len(p))))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def project(T_cw: np.ndarray, X: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N×2) and depths (N,) of world points ``X`` seen by camera ``T_cw``."""
+    Xc = X @ T_cw[:3, :3].T + T_cw[:3, 3]
+    z = Xc[:, 2]
+    zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
+    uv = np.column_stack((K[0, 0] * Xc[:, 0] / zs + K[0, 2], K[1, 1] * Xc[:, 1] / zs + K[1, 2]))
+    return uv, z
+
+
+def rotation_from_bearings(b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """Least-squares rotation R with ``b2 ≈ R b1`` (Kabsch), for pure-rotation motion."""
+    H = b1.T @ b2
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    return Vt.T @ D @ U.T
+
+
+def rotation_parallax(p1: np.ndarray, p2: np.ndarray, R: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Per-point pixel distance between ``p2`` and ``p1`` carried by the rotation alone."""
+    if len(p1) == 0:
+        return np.zeros(0)
+    b = bearings(p1, K) @ R.T
+    z = np.where(b[:, 2] > 1e-6, b[:, 2], 1e-6)
+    u = np.column_stack((K[0, 0] * b[:, 0] / z + K[0, 2], K[1, 1] * b[:, 1] / z + K[1, 2]))
+    return np.linalg.norm(u - p2, axis=1)
+
+
+@dataclass(frozen=True)
+class RelativePose:
+    """Camera 1 -> camera 2. ``kind``: ok | rotation (t = 0, too little parallax) | failed."""
+
+    R: np.ndarray
+    t: np.ndarray            # unit length when kind == "ok", zero otherwise
+    inliers: np.ndarray      # bool mask over the input correspondences
+    parallax_px: float       # median rotation-compensated flow of the inliers
+    kind: str
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def relative_pose(p1: np.ndarray, p2: np.ndarray, K: np.ndarray, method: str = "magsac",
+                  threshold: float = 1.0, prob: float = 0.999, min_inliers: int = 30,
+                  min_parallax_px: float = 2.0) -> RelativePose:
+    """Essential matrix (RANSAC or MAGSAC) and chirality-checked (R, t), with a degeneracy guard.
+
+    Too few inliers gives ``failed`` (identity rotation). Too little parallax after removing the
+    rotation gives ``rotation``: the rotation is kept (re-estimated from the rays of the inliers,
+    where the essential matrix is ill-conditioned) and no translation is invented.
+    """
+    p1 = np.asarray(p1, dtype=np.float64).reshape(-1, 2)
+    p2 = np.asarray(p2, dtype=np.float64).reshape(-1, 2)
+    n = len(p1)
+    none = np.zeros(n, dtype=bool)
+    if n < max(8, min_inliers):
+        return RelativePose(np.eye(3), np.zeros(3), none, 0.0, "failed")
+    E, mask = cv2.findEssentialMat(p1, p2, K, method=METHODS[method], prob=prob,
+                                   threshold=threshold)
+    if E is None or mask is None or E.shape != (3, 3):
+        return _rotation_only(p1, p2, K, threshold, min_inliers)
+    n_in, R, t, mask2 = cv2.recoverPose(E, p1, p2, K, mask=mask.copy())
+    inl = mask2.ravel() > 0
+    if n_in < min_inliers:
+        return _rotation_only(p1, p2, K, threshold, min_inliers)
+    par = float(np.median(rotation_parallax(p1[inl], p2[inl], R, K)))
+    if par < min_parallax_px:
+        return _rotation_only(p1, p2, K, threshold, min_inliers)
+    return RelativePose(R, t.ravel() / np.linalg.norm(t), inl, par, "ok")
+
+
+def _rotation_only(p1: np.ndarray, p2: np.ndarray, K: np.ndarray, threshold: float,
+                   min_inliers: int) -> RelativePose:
+    n = len(p1)
+    H, mask = cv2.findHomography(p1, p2, cv2.RANSAC, max(2.0, 2 * threshold))
+    if H is None or mask is None or int(mask.sum()) < min_inliers:
+        return RelativePose(np.eye(3), np.zeros(3), np.zeros(n, dtype=bool), 0.0, "failed")
+    inl = mask.ravel() > 0
+    R = rotation_from_bearings(bearings(p1[inl], K), bearings(p2[inl], K))
+    res = rotation_parallax(p1, p2, R, K)
+    inl = res < max(2.0, 2 * threshold)
+    if inl.sum() < min_inliers:
+        return RelativePose(np.eye(3), np.zeros(3), np.zeros(n, dtype=bool), 0.0, "failed")
+    R = rotation_from_bearings(bearings(p1[inl], K), bearings(p2[inl], K))
+    par = float(np.median(rotation_parallax(p1[inl], p2[inl], R, K)))
+    return RelativePose(R, np.zeros(3), inl, par, "rotation")
+
+
+def triangulate(T1_cw: np.ndarray, T2_cw: np.ndarray, p1: np.ndarray, p2: np.ndarray,
+                K: np.ndarray, max_reproj_px: float = 2.0,
+                min_angle_deg: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N×3) from two views and a mask of the good ones.
+
+    Good: in front of both cameras, reprojection error below ``max_reproj_px`` in both, and rays
+    meeting at ``min_angle_deg`` or more (smaller angles give unreliable depth).
+    """
+    p1 = np.asarray(p1, dtype=np.float64).reshape(-1, 2)
+    p2 = np.asarray(p2, dtype=np.float64).reshape(-1, 2)
+    if len(p1) == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=bool)
+    P1 = K @ T1_cw[:3, :]
+    P2 = K @ T2_cw[:3, :]
+    Xh = cv2.triangulatePoints(P1, P2, p1.T, p2.T)
+    w = Xh[3]
+    w = np.where(np.abs(w) < 1e-12, 1e-12, w)
+    X = (Xh[:3] / w).T
+    uv1, z1 = project(T1_cw, X, K)
+    uv2, z2 = project(T2_cw, X, K)
+    e1 = np.linalg.norm(uv1 - p1, axis=1)
+    e2 = np.linalg.norm(uv2 - p2, axis=1)
+    c1 = inv_T(T1_cw)[:3, 3]
+    c2 = inv_T(T2_cw)[:3, 3]
+    r1 = X - c1
+    r2 = X - c2
+    cosang = np.sum(r1 * r2, axis=1) / (np.linalg.norm(r1, axis=1) * np.linalg.norm(r2, axis=1)
+                                       + 1e-12)
+    ok = ((z1 > 0) & (z2 > 0) & (e1 < max_reproj_px) & (e2 < max_reproj_px)
+          & (cosang < np.cos(np.deg2rad(min_angle_deg))) & np.all(np.isfinite(X), axis=1))
+    return X, ok
+
+
+@dataclass(frozen=True)
+class PnPResult:
+    T_cw: np.ndarray
+    inliers: np.ndarray      # bool mask over the input correspondences
+    ok: bool
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def solve_pnp(X: np.ndarray, uv: np.ndarray, K: np.ndarray, T_guess: np.ndarray | None = None,
+              threshold: float = 2.0, iterations: int = 100, min_inliers: int = 15) -> PnPResult:
+    """Camera pose from 3D-2D correspondences: RANSAC (EPnP samples), then LM on the inliers."""
+    X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+    uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2)
+    n = len(X)
+    fail = PnPResult(np.eye(4) if T_guess is None else T_guess, np.zeros(n, dtype=bool), False)
+    if n < max(6, min_inliers):
+        return fail
+    ok, rvec, tvec, idx = cv2.solvePnPRansac(X, uv, K, None, iterationsCount=iterations,
+                                             reprojectionError=threshold, confidence=0.999,
+                                             flags=cv2.SOLVEPNP_EPNP)
+    if not ok or idx is None or len(idx) < min_inliers:
+        return fail
+    inl = np.zeros(n, dtype=bool)
+    inl[idx.ravel()] = True
+    for _ in range(2):
+        rvec, tvec = cv2.solvePnPRefineLM(X[inl], uv[inl], K, None, rvec, tvec)
+        R, _ = cv2.Rodrigues(rvec)
+        T = make_T(R, tvec)
+        e, z = reprojection_errors(T, X, uv, K)
+        new = (e < threshold) & (z > 0)
+        if new.sum() < min_inliers:
+            return fail
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    return PnPResult(T, inl, True)
+
+
+def reprojection_errors(T_cw: np.ndarray, X: np.ndarray, uv: np.ndarray,
+                        K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pr, z = project(T_cw, X, K)
+    return np.linalg.norm(pr - uv, axis=1), z

@@ -1,0 +1,205 @@
+"""Fast renderer of the synthetic world for one camera (vectorised numpy + OpenCV only).
+
+Per camera, everything that does not change per frame is precomputed for the camera's mount in
+a "canonical" body frame that only yaws (no pitch/roll vibration): each pixel's ray azimuth
+relative to the heading and its slope ``t = tan(elevation)``. Per frame:
+
+1. Ground (pixels looking down): the ground plane is a homography of the top-down atlas, so
+   ``cv2.warpPerspective`` of the atlas in a few row bands, each from the mip level that suits its
+   distance, times the 2.5 mm grain tile (``BORDER_WRAP``) close to the camera.
+2. Walls: a 1-D table over azimuth bins of the nearest wall hit (distance ``r``, atlas column) is
+   built by rasterising the wall segments into the bins (a 1-D z-buffer); one ``cv2.remap`` spreads
+   it to the pixels; the wall height seen by a pixel is ``z = h + r t``, so a second ``cv2.remap``
+   into the wall atlas (column, row(z)) gives the colour; ``z < 0`` is ground, above the atlas sky.
+3. Vibration: the canonical view (rendered with a small margin) is warped by the rotation
+   homography ``K R_actual^T R_canonical K_c^-1`` to the actual, shaken camera.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from vo.camera import PinholeCamera
+from vo.sim.rig import CameraSpec, rot_z
+from vo.sim.world import DETAIL_RES, DETAIL_SIZE, GROUND_RES, WALL_RES, ZMAX, World
+
+BIN_PX = 0.75       # azimuth bin width in pixels (of the camera's focal length)
+FAR = 1.0e3         # distance used where no wall is hit
+
+
+def _levels_for(fp: np.ndarray, res: float, n: int) -> np.ndarray:
+    return np.clip(np.floor(np.log2(np.maximum(fp, 1e-9) / res) + 0.5), 0, n - 1).astype(int)
+
+
+def _bands(levels: np.ndarray, valid: np.ndarray) -> list[tuple[int, int, int]]:
+    out: list[tuple[int, int, int]] = []
+    for r in range(len(levels)):
+        if not valid[r]:
+            continue
+        if out and out[-1][1] == r and out[-1][2] == levels[r]:
+            out[-1] = (out[-1][0], r + 1, levels[r])
+        else:
+            out.append((r, r + 1, int(levels[r])))
+    return out
+
+
+class CameraRenderer:
+    """Renders one camera of the rig. ``margin`` px are added around the canonical view so the
+    vibration warp never looks outside it."""
+
+    def __init__(self, world: World, spec: CameraSpec, margin: int = 0) -> None:
+        self.world = world
+        self.spec = spec
+        self.cam = spec.camera
+        self.margin = m = int(margin)
+        c = spec.camera
+        self.K = c.K
+        self.can = PinholeCamera(c.fx, c.fy, c.cx + m, c.cy + m, c.width + 2 * m, c.height + 2 * m)
+        self.Kc = self.can.K
+        W, H = self.can.width, self.can.height
+        self.R_bc = spec.R_body_cam
+        u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+        rays = np.stack(((u - self.can.cx) / c.fx, (v - self.can.cy) / c.fy, np.ones_like(u)), -1)
+        d = rays @ self.R_bc.T  # body-yaw frame
+        hor = np.hypot(d[..., 0], d[..., 1])
+        alpha = np.arctan2(d[..., 1], d[..., 0])
+        t = d[..., 2] / np.maximum(hor, 1e-9)
+        self.t = t.astype(np.float32)
+        step = BIN_PX / c.fx
+        self.a_min = float(alpha.min()) - 4 * step
+        self.a_step = step
+        self.n_bins = int(np.ceil((float(alpha.max()) + 4 * step - self.a_min) / step)) + 1
+        bins = ((alpha - self.a_min) / step).astype(np.float32)
+        self.bin_map = np.ascontiguousarray(np.stack((bins, np.zeros_like(bins)), -1))
+        self.t_row_max = t.max(axis=1)
+        self.t_row_min = t.min(axis=1)
+        self.tw = (self.t / WALL_RES).astype(np.float32)
+        # ground bands by distance (footprint from the row's middle pixel at the mount height)
+        h = spec.z
+        tm = t[:, W // 2]
+        r_g = np.where(tm < -1e-6, h / np.maximum(-tm, 1e-9), np.inf)
+        fp = np.where(np.isfinite(r_g), r_g ** 1.5 / (c.fy * np.sqrt(h)), np.inf)
+        self._fp = fp
+        self.atlas_rows = world.wall_atlas.shape[0]
+
+    # ------------------------------------------------------------------------------------------
+    def _wall_table(self, C: np.ndarray, yaw: float) -> np.ndarray:
+        w = self.world.walls
+        rel_a, rel_b = w.a - C[:2], w.b - C[:2]
+        ang_a = np.arctan2(rel_a[:, 1], rel_a[:, 0]) - yaw
+        ang_b = np.arctan2(rel_b[:, 1], rel_b[:, 0]) - yaw
+        mid = self.a_min + self.n_bins * self.a_step / 2
+        ang_a = np.angle(np.exp(1j * (ang_a - mid))) + mid
+        span = np.angle(np.exp(1j * (ang_b - ang_a)))
+        ang_b = ang_a + span
+        ba, bb = (ang_a - self.a_min) / self.a_step, (ang_b - self.a_min) / self.a_step
+        lo = np.ceil(np.minimum(ba, bb)).astype(np.int64)
+        hi = np.floor(np.maximum(ba, bb)).astype(np.int64)
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, self.n_bins - 1)
+        cnt = np.maximum(hi - lo + 1, 0)
+        table = np.empty((1, self.n_bins, 2), np.float32)
+        table[..., 0] = FAR
+        table[..., 1] = 0.0
+        total = int(cnt.sum())
+        if total == 0:
+            return table
+        seg = np.repeat(np.arange(len(cnt)), cnt)
+        start = np.repeat(np.cumsum(cnt) - cnt, cnt)
+        b = np.repeat(lo, cnt) + (np.arange(total) - start)
+        phi = yaw + self.a_min + b * self.a_step
+        ex, ey = np.cos(phi), np.sin(phi)
+        A = rel_a[seg]
+        D = (w.b - w.a)[seg]
+        den = ex * D[:, 1] - ey * D[:, 0]
+        den = np.where(np.abs(den) < 1e-12, 1e-12, den)
+        r = (A[:, 0] * D[:, 1] - A[:, 1] * D[:, 0]) / den
+        lam = (A[:, 0] * ey - A[:, 1] * ex) / den
+        ok = (r > 0.02) & (lam >= -1e-6) & (lam <= 1 + 1e-6)
+        if not ok.any():
+            return table
+        b, r, lam, seg = b[ok], r[ok], np.clip(lam[ok], 0, 1), seg[ok]
+        order = np.lexsort((r, b))
+        b, r, lam, seg = b[order], r[order], lam[order], seg[order]
+        first = np.concatenate(([True], b[1:] != b[:-1]))
+        b, r, lam, seg = b[first], r[first], lam[first], seg[first]
+        table[0, b, 0] = r
+        table[0, b, 1] = w.u0[seg] + lam * w.du[seg]
+        return table
+
+    def render_canonical(self, C: np.ndarray, yaw: float) -> np.ndarray:
+        """The view of a camera at centre ``C`` (world) on a body with heading ``yaw`` (no
+        pitch/roll), size of the canonical (margin-padded) camera."""
+        world = self.world
+        W, H = self.can.width, self.can.height
+        h = float(C[2])
+        table = self._wall_table(C, yaw)
+        hits = table[0, :, 0]
+        r_min = float(hits.min())
+        r_max = float(hits.max())
+        # rows that may show a wall (t > -h / r_min somewhere) and rows that may show ground
+        wall_last = np.nonzero(self.t_row_max > -h / max(r_min, 1e-3))[0]
+        wall_end = int(wall_last[-1]) + 1 if len(wall_last) else 0
+        g_rows = np.nonzero(self.t_row_min < -h / max(r_max, 1e-3))[0]
+        g_start = int(g_rows[0]) if len(g_rows) else H
+        out = np.empty((H, W, 3), np.uint8)
+        # ---- ground
+        if g_start < H:
+            R0 = rot_z(yaw) @ self.R_bc
+            Rt = R0.T
+            Hg = self.Kc @ np.column_stack((Rt[:, 0], Rt[:, 1], -Rt @ C))
+            valid = np.zeros(H, bool)
+            valid[g_start:] = True
+            fp = self._fp
+            lv = _levels_for(fp, GROUND_RES, len(world.ground))
+            for r0, r1, lev in _bands(lv, valid):
+                T = np.array([[1, 0, 0], [0, 1, -r0], [0, 0, 1.0]])
+                M = T @ Hg @ world.ground_A(lev)
+                cv2.warpPerspective(world.ground[lev], M, (W, r1 - r0), dst=out[r0:r1],
+                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            # grain close to the camera
+            ld = _levels_for(fp, DETAIL_RES, 8)
+            dvalid = valid & (ld < len(world.detail))
+            period = DETAIL_RES * DETAIL_SIZE
+            ox, oy = np.floor(C[0] / period) * period, np.floor(C[1] / period) * period
+            for r0, r1, lev in _bands(ld, dvalid):
+                f = 2 ** lev
+                res = DETAIL_RES * f
+                off = (f - 1) / 2 * DETAIL_RES
+                A = np.array([[res, 0, ox + off], [0, res, oy + off], [0, 0, 1.0]])
+                T = np.array([[1, 0, 0], [0, 1, -r0], [0, 0, 1.0]])
+                g = cv2.warpPerspective(world.detail[lev], T @ Hg @ A, (W, r1 - r0),
+                                        flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+                band = out[r0:r1]
+                cv2.multiply(band, cv2.cvtColor(g, cv2.COLOR_GRAY2BGR), dst=band, scale=1 / 128)
+        # ---- walls and sky
+        if wall_end > 0:
+            e = wall_end
+            rc = cv2.remap(table, self.bin_map[:e], None, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+            my = np.multiply(rc[..., 0], self.tw[:e])
+            np.subtract((ZMAX - h) / WALL_RES, my, out=my)
+            mx = np.ascontiguousarray(rc[..., 1])
+            sky = tuple(float(x) for x in world.sky)
+            wall = cv2.remap(world.wall_atlas, mx, my, cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=sky)
+            if g_start < e:
+                s0 = g_start
+                gmask = (my[s0:] > self.atlas_rows - 0.5).astype(np.uint8)
+                cv2.copyTo(out[s0:e], gmask, wall[s0:])
+            out[:e] = wall
+        return out
+
+    def render(self, C: np.ndarray, yaw: float, R_actual: np.ndarray | None = None) -> np.ndarray:
+        """The image of the camera at world centre ``C``, body heading ``yaw`` and actual
+        camera-to-world rotation ``R_actual`` (None = no vibration: canonical rotation)."""
+        img = self.render_canonical(np.asarray(C, dtype=np.float64), float(yaw))
+        m = self.margin
+        if R_actual is None:
+            if m == 0:
+                return img
+            return np.ascontiguousarray(img[m:m + self.cam.height, m:m + self.cam.width])
+        R0 = rot_z(yaw) @ self.R_bc
+        Hm = self.K @ R_actual.T @ R0 @ np.linalg.inv(self.Kc)
+        return cv2.warpPerspective(img, Hm, (self.cam.width, self.cam.height),
+                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -1,0 +1,324 @@
+"""The synthetic world around a track: a top-down ground atlas and textured vertical walls.
+
+* Ground: a BGR atlas at ``GROUND_RES`` (2 cm) covering everything inside the outer wall, with
+  the track surface, painted 5 cm lane lines (area-antialiased, so the rendered line's centroid is
+  the geometric line centre), kerbs, tyre marks, stains and hard shadows baked in; plus a tileable
+  grey grain at 2.5 mm multiplied on near the camera (asphalt grain for feature tracking).
+* Walls: closed polylines (an outer wall ``outer_gap_m`` beyond the road, walls around every
+  enclosed infield ``inner_gap_m`` from the road, and poles beside the track), each a vertical
+  surface from z = 0 to the facade's outline, textured from one wall atlas addressed by
+  (arc length along the wall, height). Facades change every 4–12 m (seeded), so places differ.
+
+Everything is built once per (track, seed, nuisances) and cached in-process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vo.sim.facades import KINDS, SKY, facade
+from vo.sim.nuisances import Nuisances, sun_direction
+from vo.sim.textures import colour, mip_levels, tileable_grain, value_noise
+from vo.sim.track import Track, load_track
+
+GROUND_RES = 0.02   # m per ground-atlas pixel
+COARSE = 5          # the (s, d) fields are computed at GROUND_RES * COARSE and upsampled
+DETAIL_RES = 0.0025  # m per grain-texture pixel
+DETAIL_SIZE = 1024
+WALL_RES = 0.02     # m per wall-atlas pixel
+ZMAX = 6.0          # wall atlas height (m); above it is sky
+WHITE = np.array([238, 240, 240], np.float32)
+
+
+@dataclass
+class Walls:
+    a: np.ndarray      # (S, 2) segment start (world xy)
+    b: np.ndarray      # (S, 2) segment end
+    u0: np.ndarray     # (S,) atlas column of the segment start
+    du: np.ndarray     # (S,) atlas columns per unit of the segment parameter
+    top: np.ndarray    # (S,) facade height (m) for shadows
+
+
+@dataclass
+class World:
+    track: Track
+    seed: int
+    nuisances: Nuisances
+    ground: list[np.ndarray]       # mip levels of the BGR ground atlas
+    x0: float                      # world x of ground column 0 (pixel centre)
+    y1: float                      # world y of ground row 0 (pixel centre)
+    detail: list[np.ndarray]       # mip levels of the grey grain tile
+    walls: Walls
+    wall_atlas: np.ndarray         # BGR, rows = ZMAX / WALL_RES, row 0 at z = ZMAX
+    crossings: np.ndarray          # (C, 3) x, y, radius of flat crossings (no lane lines inside)
+    sun: np.ndarray                # unit vector towards the sun
+
+    @property
+    def sky(self) -> np.ndarray:
+        return SKY
+
+    def ground_A(self, level: int = 0) -> np.ndarray:  # noqa: N802
+        """3×3 map from level-``level`` ground-atlas pixels (col, row, 1) to world (x, y, 1)."""
+        f = 2 ** level
+        r = GROUND_RES * f
+        off = (f - 1) / 2 * GROUND_RES
+        return np.array([[r, 0, self.x0 + off], [0, -r, self.y1 - off], [0, 0, 1.0]])
+
+    def painted(self, xy: np.ndarray) -> np.ndarray:
+        """False where a lane line is interrupted (inside a flat crossing)."""
+        ok = np.ones(len(xy), bool)
+        for cx, cy, r in self.crossings:
+            ok &= np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) > r
+        return ok
+
+
+# ---- walls -------------------------------------------------------------------------------------
+
+def _contours(mask: np.ndarray, mode: int) -> tuple[list, np.ndarray | None]:
+    cs, hier = cv2.findContours(mask.astype(np.uint8), mode, cv2.CHAIN_APPROX_NONE)
+    return list(cs), hier
+
+
+def _wall_loops(track: Track, fx0: float, fy1: float, cres: float, d: np.ndarray, w: np.ndarray,
+                rng: np.random.Generator) -> list[np.ndarray]:
+    sur = track.spec.get("surroundings", {})
+    outer_gap = float(sur.get("outer_gap_m", 5.0))
+    inner_gap = float(sur.get("inner_gap_m", 2.5))
+    road = (np.abs(d) <= w / 2).astype(np.uint8)
+    dist = cv2.distanceTransform(1 - road, cv2.DIST_L2, 5) * cres
+    loops = []
+
+    def to_world(c: np.ndarray) -> np.ndarray:
+        c = c.reshape(-1, 2).astype(np.float64)
+        return np.column_stack((fx0 + c[:, 0] * cres, fy1 - c[:, 1] * cres))
+
+    cs, _ = _contours(dist <= outer_gap, cv2.RETR_EXTERNAL)
+    loops += [to_world(cv2.approxPolyDP(max(cs, key=len), 1.0, True))]
+    cs, hier = _contours(dist <= inner_gap, cv2.RETR_CCOMP)
+    if hier is not None:
+        for c, h in zip(cs, hier[0], strict=True):
+            if h[3] >= 0 and cv2.contourArea(c) * cres * cres > 4.0:  # a hole: enclosed infield
+                loops.append(to_world(cv2.approxPolyDP(c, 1.0, True)))
+    # poles beside the track, each a small square loop
+    n_poles = int(sur.get("poles", 0))
+    gap = float(sur.get("pole_gap_m", 0.8))
+    for s in np.sort(rng.uniform(0, track.length, n_poles)):
+        side = rng.choice([-1.0, 1.0])
+        dd = side * (float(track.width_at(s)) / 2 + gap)
+        c = track.point(np.array(s), np.array(dd))
+        h = 0.06
+        loops.append(np.array([c + (-h, -h), c + (h, -h), c + (h, h), c + (-h, h)]))
+    return loops
+
+
+def _resample_loop(p: np.ndarray, max_len: float) -> np.ndarray:
+    out = []
+    for i in range(len(p)):
+        a, b = p[i], p[(i + 1) % len(p)]
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / max_len)))
+        out.append(a + (b - a) * (np.arange(n)[:, None] / n))
+    return np.vstack(out)
+
+
+def _build_walls(loops: list[np.ndarray], rng: np.random.Generator) -> tuple[Walls, np.ndarray]:
+    rows = int(round(ZMAX / WALL_RES))
+    pole_flags = [len(lp) == 4 and np.ptp(lp[:, 0]) < 0.2 for lp in loops]
+    segs_a, segs_b, u0s, dus, tops, strips = [], [], [], [], [], []
+    col = 0
+    for lp, is_pole in zip(loops, pole_flags, strict=True):
+        p = lp if is_pole else _resample_loop(lp, 0.5)
+        a, b = p, np.roll(p, -1, axis=0)
+        seg_len = np.linalg.norm(b - a, axis=1)
+        cum = np.concatenate(([0.0], np.cumsum(seg_len)))
+        total = int(np.ceil(cum[-1] / WALL_RES)) + 1
+        strip = np.empty((rows, total, 3), np.uint8)
+        top = np.zeros(total)
+        if is_pole:
+            img, t = facade("pole", total, rows, WALL_RES, ZMAX, rng)
+            strip[:], top[:] = img, t
+        else:
+            c = 0
+            while c < total:
+                n = min(total - c, int(rng.uniform(4.0, 12.0) / WALL_RES))
+                img, t = facade(KINDS[int(rng.integers(0, len(KINDS)))], n, rows, WALL_RES, ZMAX,
+                                rng)
+                strip[:, c:c + n], top[c:c + n] = img, t
+                c += n
+        # large-scale weathering so repeated facade kinds still differ
+        wn = value_noise((rows, total), 60.0, rng, 2)
+        strip = np.clip(strip * (1.0 + 0.10 * wn[..., None]), 0, 255).astype(np.uint8)
+        strips.append(strip)
+        strips.append(np.empty((rows, 8, 3), np.uint8))
+        strips[-1][:] = SKY
+        segs_a.append(a)
+        segs_b.append(b)
+        u0s.append(col + cum[:-1] / WALL_RES)
+        dus.append(seg_len / WALL_RES)
+        tops.append(top[np.minimum((cum[:-1] / WALL_RES).astype(int), total - 1)])
+        col += total + 8
+    atlas = np.ascontiguousarray(np.hstack(strips))
+    walls = Walls(np.vstack(segs_a), np.vstack(segs_b), np.concatenate(u0s),
+                  np.concatenate(dus), np.concatenate(tops))
+    return walls, atlas
+
+
+# ---- ground ------------------------------------------------------------------------------------
+
+def _crossings(track: Track) -> np.ndarray:
+    """Points where the centre line meets an earlier part of itself (flat crossings)."""
+    step = max(1, int(round(0.1 / track.ds)))
+    pts = track.xy[::step]
+    s = np.arange(len(pts)) * step * track.ds
+    tree = cKDTree(pts)
+    wmax = float(track.width.max())
+    pairs = tree.query_pairs(r=0.2)
+    found = []
+    for i, j in pairs:
+        ds_ = abs(s[i] - s[j])
+        if min(ds_, track.length - ds_) > 4 * wmax:
+            c = (pts[i] + pts[j]) / 2
+            if all(np.hypot(*(c - f[:2])) > 2 * wmax for f in found):
+                found.append(np.array([c[0], c[1], 0.85 * wmax]))
+    return np.array(found).reshape(-1, 3)
+
+
+def _draw_polys(mask: np.ndarray, polys: list[np.ndarray], x0: float, y1: float) -> None:
+    for p in polys:
+        q = np.column_stack(((p[:, 0] - x0) / GROUND_RES, (y1 - p[:, 1]) / GROUND_RES))
+        cv2.fillConvexPoly(mask, np.round(q * 8).astype(np.int32), 1.0, cv2.LINE_AA, 3)
+
+
+def build_world(track: Track, seed: int, n: Nuisances) -> World:
+    rng = np.random.default_rng([seed, 1234])
+    crossings = _crossings(track)
+    # coarse (s, d, w) fields on a grid covering the track plus the outer gap
+    sur = track.spec.get("surroundings", {})
+    margin = float(sur.get("outer_gap_m", 5.0)) + float(track.width.max()) / 2 + 2.0
+    lo, hi = track.xy.min(0) - margin, track.xy.max(0) + margin
+    cres = GROUND_RES * COARSE
+    cw, ch = int(np.ceil((hi[0] - lo[0]) / cres)), int(np.ceil((hi[1] - lo[1]) / cres))
+    fx0, fy1 = lo[0] + (COARSE - 1) / 2 * GROUND_RES, hi[1] - (COARSE - 1) / 2 * GROUND_RES
+    gx, gy = np.meshgrid(fx0 + np.arange(cw) * cres, fy1 - np.arange(ch) * cres)
+    s_c, d_c = track.nearest_s(np.column_stack((gx.ravel(), gy.ravel())))
+    s_c, d_c = s_c.reshape(ch, cw), d_c.reshape(ch, cw)
+    w_c = track.width_at(s_c)
+    k_c = track.curvature_at(s_c)
+    walls, wall_atlas = _build_walls(_wall_loops(track, fx0, fy1, cres, d_c, w_c, rng), rng)
+    sun = sun_direction(n)
+
+    # full-resolution fields
+    W, H = cw * COARSE, ch * COARSE
+    x0, y1 = lo[0], hi[1]
+
+    def up(a: np.ndarray) -> np.ndarray:
+        return cv2.resize(a.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
+
+    d, w, s, kap = up(d_c), up(w_c), up(s_c), up(k_c)
+    lw = w / track.lanes
+    # surface
+    surf = track.spec.get("surface", "asphalt")
+    big = value_noise((H, W), 4.0 / GROUND_RES, rng, 3)[..., None]
+    mid = value_noise((H, W), 0.5 / GROUND_RES, rng, 2)[..., None]
+    grain = (rng.standard_normal((H, W)).astype(np.float32) * 0.04)[..., None]
+    road_c = colour(rng, (62, 72, 168) if surf == "tartan" else (84, 86, 88), 6)
+    road = road_c * (1 + 0.10 * big + 0.06 * mid + grain)
+    inside = d > 0  # left of the file's direction (the infield of the counter-clockwise oval)
+    grass = colour(rng, (55, 125, 70), 8) * (1 + 0.18 * big + 0.15 * mid + 2.5 * grain)
+    if surf == "tartan":
+        pav = colour(rng, (150, 152, 150), 8) * (1 + 0.08 * big + 0.06 * mid + grain)
+        joints = (((gxf := np.arange(W)) % 25 == 0)[None, :] | (np.arange(H) % 25 == 0)[:, None])
+        del gxf
+        pav[joints] *= 0.7
+        off = np.where(inside[..., None], grass, pav)
+    else:
+        gravel = colour(rng, (120, 140, 150), 10) * (1 + 0.1 * big + 4 * grain)
+        off = np.where(((mid > 0.25) & (np.abs(kap) > 0.12)[..., None]), gravel, grass)
+    cov_road = np.clip((w / 2 - np.abs(d)) / GROUND_RES + 0.5, 0, 1)[..., None]
+    img = off * (1 - cov_road) + road * cov_road
+    del off, road, grass
+    # kerbs
+    if n.curbs:
+        kerb = track.spec.get("kerb", "")
+        kw = 0.10 if kerb == "inner" else 0.25
+        for side, on in ((1.0, kerb in ("inner", "both")), (-1.0, kerb == "both")):
+            if not on:
+                continue
+            dd = side * d - w / 2  # distance beyond the road edge on that side
+            cov = np.clip(np.minimum(dd, kw - dd) / GROUND_RES + 0.5, 0, 1)
+            if kerb == "both":
+                cov = cov * (np.abs(kap) > 0.08)
+                stripe = (np.floor(s / 0.8) % 2).astype(np.float32)[..., None]
+                kc = stripe * np.array([40, 40, 210], np.float32) + (1 - stripe) * WHITE
+            else:
+                kc = np.array([205, 205, 200], np.float32) * (1 + 0.05 * mid)
+            img = img * (1 - cov[..., None]) + kc * cov[..., None]
+    # lane lines (area coverage of a box: the centroid is exact)
+    q = (w / 2 - d) / lw
+    kk = np.clip(np.round(q), 0, track.lanes)
+    dist = np.abs(q - kk) * lw
+    cov = np.clip((track.line_width / 2 - dist) / GROUND_RES + 0.5, 0, 1)
+    if len(crossings):
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        for cx, cy, r in crossings:
+            cov *= np.hypot(x0 + xx * GROUND_RES - cx, y1 - yy * GROUND_RES - cy) > r
+        del yy, xx
+    # start/finish line across the road at s = 0
+    sl = np.minimum(s, track.length - s)
+    cov = np.maximum(cov, np.clip((track.line_width / 2 - sl) / GROUND_RES + 0.5, 0, 1)
+                     * (np.abs(d) < w / 2))
+    paint = 1.0 - n.weak_lines
+    if n.worn_lines > 0:
+        wear = value_noise((H, W), 0.3 / GROUND_RES, rng, 3)
+        paint = paint * np.clip(1.0 - n.worn_lines * (0.6 + 0.9 * wear), 0.05, 1.0)
+    cov = (cov * paint)[..., None]
+    img = img * (1 - cov) + WHITE * (0.95 + 0.05 * mid) * cov
+    del cov, q, kk, dist
+    # tyre marks and stains
+    dark = np.zeros((H, W), np.float32)
+    for _ in range(int(round(n.tyre_marks * track.length / 5.0))):
+        s0, ln = rng.uniform(0, track.length), rng.uniform(2.0, 12.0)
+        ss = s0 + np.arange(0, ln, 0.1)
+        d0 = rng.uniform(-0.45, 0.45) * float(track.width_at(np.array(s0)))
+        wig = 0.15 * np.sin(np.linspace(0, rng.uniform(1, 4), len(ss)) + rng.uniform(0, 6))
+        val = float(rng.uniform(0.15, 0.45))
+        for off_ in (-0.07, 0.07):
+            p = track.point(ss, d0 + wig + off_)
+            qp = np.column_stack(((p[:, 0] - x0) / GROUND_RES, (y1 - p[:, 1]) / GROUND_RES))
+            cv2.polylines(dark, [np.round(qp * 8).astype(np.int32)], False, val,
+                          int(rng.integers(1, 3)), cv2.LINE_AA, 3)
+    for _ in range(int(track.length / 4)):  # oil stains and patches, on and off the road
+        s0 = rng.uniform(0, track.length)
+        c = track.point(np.array(s0), np.array(rng.uniform(-0.6, 0.6) * float(track.width_at(np.array(s0)))))
+        ax = (int(rng.uniform(0.1, 0.6) / GROUND_RES), int(rng.uniform(0.05, 0.3) / GROUND_RES))
+        cen = (int((c[0] - x0) / GROUND_RES), int((y1 - c[1]) / GROUND_RES))
+        cv2.ellipse(dark, cen, ax, float(rng.uniform(0, 180)), 0, 360,
+                    float(rng.uniform(0.08, 0.25)), -1, cv2.LINE_AA)
+    dark = cv2.GaussianBlur(dark, (0, 0), 0.8)
+    img *= (1 - np.clip(dark, 0, 0.7))[..., None]
+    del dark
+    # hard shadows of the walls and poles
+    if n.shadows > 0 and sun[2] > 0.05:
+        sh = np.zeros((H, W), np.float32)
+        v = -sun[:2] / np.hypot(*sun[:2]) * (np.hypot(*sun[:2]) / sun[2])
+        polys = [np.array([a, b, b + v * t, a + v * t]) for a, b, t in
+                 zip(walls.a, walls.b, walls.top, strict=True)]
+        _draw_polys(sh, polys, x0, y1)
+        sh = cv2.GaussianBlur(sh, (0, 0), 0.7)
+        img *= (1 - n.shadows * np.clip(sh, 0, 1))[..., None]
+    ground = np.clip(img, 0, 255).astype(np.uint8)
+    del img
+    detail = mip_levels(tileable_grain(DETAIL_SIZE, rng), 4)
+    return World(track=track, seed=seed, nuisances=n, ground=mip_levels(ground, 4), x0=x0,
+                 y1=y1, detail=detail, walls=walls, wall_atlas=wall_atlas, crossings=crossings,
+                 sun=sun)
+
+
+@lru_cache(maxsize=4)
+def get_world(track: str, seed: int, n: Nuisances) -> World:
+    """The cached world of a named track for a seed and nuisance settings."""
+    return build_world(load_track(track), seed, n)
