@@ -21,8 +21,8 @@ from lanefollow.config import LaneConfig
 from lanefollow.lines import (
     Candidates,
     Segment,
-    clip_line,
-    fraction_in_half,
+    clip_lines,
+    fractions_in_half,
     hough_candidates,
     segment_x_at,
 )
@@ -30,6 +30,7 @@ from lanefollow.preprocess import Prepared, Preprocessor
 from lanefollow.ridge import MarkingFit, fit_marking
 
 MIN_IMAGE_SIDE = 16
+MAX_FITS = 6  # marking fits tried per side before giving up
 
 
 @dataclass(frozen=True)
@@ -144,10 +145,8 @@ class LaneDetector:
         if len(cands) == 0:
             return SideResult(None, "no line with this slope sign")
         roi_box = (0.0, float(prep.y0), width - 1.0, prep.y0 + prep.marks.shape[0] - 1.0)
-        frac = np.zeros(len(cands))
-        for i in range(len(cands)):
-            seg = clip_line(float(cands.angle[i]), float(cands.x_ref[i]), cands.y_ref, roi_box)
-            frac[i] = 0.0 if seg is None else fraction_in_half(seg, width, name)
+        segs, valid = clip_lines(cands.angle, cands.x_ref, cands.y_ref, roi_box)
+        frac = np.where(valid, fractions_in_half(segs, width, name), 0.0)
         cands = cands.take(np.flatnonzero(frac >= cfg.side_fraction - 1e-9))
         if len(cands) == 0:
             return SideResult(None, "positional filter removed all")
@@ -187,7 +186,7 @@ class LaneDetector:
                 return SideResult(fit, f"{int(near.sum())} lines merged, marking fit on "
                                        f"{fit.support} profiles")
             tried += 1
-            if tried >= 4:
+            if tried >= MAX_FITS:
                 break
         return SideResult(None, "no marking along the candidate lines")
 

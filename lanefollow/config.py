@@ -30,19 +30,22 @@ class LaneConfig:
     height: int = 480
     camera_height_cm: float = 19.0      # seed study Part 2: camera centre 19 cm above ground
     lane_width_cm: float = 120.0        # seed study Part 2: UTrack lanes are 120 cm wide
-    hfov_deg: float = 90.0              # used only when the source gives no intrinsics
-    pitch_deg: float = 0.0              # camera pitched down by this angle
-    wheelbase_cm: float = 32.0          # 1:8 kart, for the bicycle-model ideal steer
+    hfov_deg: float = 74.3              # used only when the source gives no intrinsics
+    pitch_deg: float = 3.0              # camera pitched down by this angle (vo.sim kart rig)
+    wheelbase_cm: float = 50.0          # 1:8 kart as rendered by vo.sim (the study gives none)
     max_wheel_angle_deg: float = 25.0   # wheel angle at |steer| = 1
 
     # --- pre-processing (seed Part 2: grey, CLAHE, Gaussian blur, dilation, Canny) -------------
-    channel: str = "grey"               # grey | red_minus_blue | white_yellow
-    clahe_clip: float = 2.0
+    channel: str = "grey"               # grey | white | red_minus_blue | white_yellow
+    clahe_clip: float = 1.0
     clahe_tile: int = 8
     blur_ksize: int = 5
     dilate_ksize: int = 3
-    canny_low: int = 40
-    canny_high: int = 120
+    tophat: float = 0.03                # white top-hat kernel, fraction of the width (0 = off):
+    #                                     keeps bright bands narrower than it (paint), drops
+    #                                     surface texture and shading before Canny
+    canny_low: int = 60
+    canny_high: int = 160
     roi_top: float = 0.5                # region of interest: rows [roi_top*H, roi_bottom*H)
     roi_bottom: float = 1.0
     exclude: tuple[Rect, ...] = ()      # rectangles masked out (car body, bonnet)
@@ -53,7 +56,7 @@ class LaneConfig:
     hough_rho: float = 1.0
     hough_theta_deg: float = 1.0
     hough_votes: float = 0.12           # vote threshold as a fraction of the ROI height
-    hough_max_lines: int = 60
+    hough_max_lines: int = 80           # per side
     hough_min_length: float = 0.06      # probabilistic only, fraction of the ROI height
     hough_max_gap: float = 0.04
 
@@ -62,8 +65,8 @@ class LaneConfig:
     # up (a left boundary). Lines within `vertical_band_deg` of vertical are sided by position.
     vertical_band_deg: float = 4.0
     side_fraction: float = 1.0 / 3.0    # seed: >= 1/3 of a boundary lies in its own half
-    angle_narrow: tuple[float, float] = (55.0, 80.0)   # |angle| band tried first
-    angle_max: tuple[float, float] = (20.0, 88.0)      # ... widened step by step up to this
+    angle_narrow: tuple[float, float] = (55.0, 78.0)   # |angle| band tried first
+    angle_max: tuple[float, float] = (20.0, 82.0)      # ... widened step by step up to this
     # Intercept: x where the line meets the bottom ROI row, as a fraction of the width,
     # mirrored for the right side (0 = own image border, 0.5 = centre).
     intercept_narrow: tuple[float, float] = (-1.0, 0.45)
@@ -71,7 +74,7 @@ class LaneConfig:
     refine_steps: int = 4
     # Vanishing-point prior: extended to the horizon row (fraction of the height), a boundary
     # meets it within this band of columns (fractions of the width). (-9, 9) disables it.
-    horizon: float = 0.5
+    horizon: float = 0.44               # row of the horizon: cy - fy tan(pitch) for the kart
     vp_band: tuple[float, float] = (0.1, 0.9)
     cluster_inner: bool = True          # keep lines at or inside the mean intercept
 
@@ -96,12 +99,16 @@ class LaneConfig:
     kalman_measure: float = 2.0         # px
 
     # --- off-track avoidance (side cameras, seed Part 1/2) -----------------------------------
-    ros_left: Rect = (0.0, 0.55, 1.0, 1.0)      # region of search in the left camera
-    ros_right: Rect = (0.0, 0.55, 1.0, 1.0)
-    ros_inner_left: str = "right"       # side of the left camera's ROS nearest the kart
-    ros_inner_right: str = "left"
+    # The kart's side cameras look sideways and down (vo.sim rig: yaw 70 deg, pitch 32 deg): a
+    # boundary runs across the image and comes down it as the kart nears it. With the kart on
+    # the lane centre it is near row 0.25 H; the ROS starts at 0.45 H (kart ~25 cm off-centre).
+    ros_left: Rect = (0.0, 0.45, 1.0, 1.0)      # region of search in the left camera
+    ros_right: Rect = (0.0, 0.45, 1.0, 1.0)
+    ros_inner_left: str = "bottom"      # side of the left camera's ROS nearest the kart
+    ros_inner_right: str = "bottom"
     offtrack_gain: float = 1.0
     side_channel: str = "grey"
+    side_tophat: float = 0.1            # the boundary is wide in the close side views
 
     # --- fusion and throttle -------------------------------------------------------------------
     both_sides_rule: str = "right"      # seed: when both side values are non-zero, S_Right wins
@@ -112,8 +119,8 @@ class LaneConfig:
     check_size: bool = True             # the live pipeline refuses centre frames not WxH
 
     def __post_init__(self) -> None:
-        choices = {"channel": ("grey", "red_minus_blue", "white_yellow"),
-                   "side_channel": ("grey", "red_minus_blue", "white_yellow"),
+        channels = ("grey", "white", "red_minus_blue", "white_yellow")
+        choices = {"channel": channels, "side_channel": channels,
                    "hough": ("standard", "probabilistic"),
                    "steer_method": ("intercept", "vanishing"),
                    "missing_boundary": ("width", "sum", "extreme"),

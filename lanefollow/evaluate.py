@@ -196,9 +196,10 @@ def lateral_deviation_cm(left: Segment | None, right: Segment | None, width: int
 
 def ideal_steer(curvature_1pm: np.ndarray, wheelbase_m: float, max_wheel_angle_deg: float,
                 ) -> np.ndarray:
-    """Bicycle-model steer delta = asin(L / R) = asin(L * kappa), as a fraction of the maximum
-    wheel angle. ``curvature_1pm`` > 0 for a LEFT turn (counter-clockwise), so the steer is
-    negated to our convention (positive = right)."""
+    """Bicycle-model steer delta = asin(L / R) = asin(L * kappa) (seed Part 2, Eq. 5), as a
+    fraction of the maximum wheel angle. ``curvature_1pm`` > 0 where the lane bends RIGHT as the
+    kart drives it (the convention of a recording's groundtruth/lateral.csv), so it has our
+    steering sign (positive = right)."""
     k = np.asarray(curvature_1pm, dtype=np.float64)
     delta = np.arcsin(np.clip(wheelbase_m * k, -1.0, 1.0))
-    return np.clip(-delta / math.radians(max_wheel_angle_deg), -1.0, 1.0)
+    return np.clip(delta / math.radians(max_wheel_angle_deg), -1.0, 1.0)

@@ -116,6 +116,34 @@ def clip_line(angle: float, x_ref: float, y_ref: float, box: tuple[float, float,
     return (x_ref - (ya - y_ref) * t, ya, x_ref - (yb - y_ref) * t, yb)
 
 
+def clip_lines(angle: np.ndarray, x_ref: np.ndarray, y_ref: float,
+               box: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised :func:`clip_line`: (N, 4) segments (bottom first) and a validity mask."""
+    bx0, by0, bx1, by1 = box
+    t = np.tan(angle)
+    safe = np.where(np.abs(t) > 1e-9, t, 1e-9)
+    ylo = y_ref + (x_ref - bx1) / safe
+    yhi = y_ref + (x_ref - bx0) / safe
+    ya = np.minimum(by1, np.maximum(ylo, yhi))
+    yb = np.maximum(by0, np.minimum(ylo, yhi))
+    ok = ya - yb > 1e-6
+    segs = np.column_stack([x_ref - (ya - y_ref) * t, ya, x_ref - (yb - y_ref) * t, yb])
+    return segs, ok
+
+
+def fractions_in_half(segs: np.ndarray, width: float, side: str) -> np.ndarray:
+    """Vectorised :func:`fraction_in_half` over (N, 4) segments."""
+    x1, x2 = segs[:, 0], segs[:, 2]
+    mid = (width - 1) / 2.0
+    dx = x2 - x1
+    with np.errstate(all="ignore"):
+        u = np.clip(np.where(np.abs(dx) > 1e-12, (mid - x1) / dx, 0.0), 0.0, 1.0)
+    left = np.where(x1 < mid, u, 1.0 - u)
+    left = np.where((x1 < mid) & (x2 < mid), 1.0, left)
+    left = np.where((x1 >= mid) & (x2 >= mid), 0.0, left)
+    return left if side == "left" else 1.0 - left
+
+
 def segment_angle(seg: Segment) -> float:
     """Angle from the vertical (rad), positive when leaning right going up."""
     x1, y1, x2, y2 = seg

@@ -52,8 +52,9 @@ class OffTrackDetector:
         self.transposed = inner in ("top", "bottom")
         self.ros = _transpose_rect(ros) if self.transposed else ros
         self.inner = {"top": "left", "bottom": "right"}.get(inner, inner)
-        self.cfg = replace(cfg, channel=cfg.side_channel, exclude=(), angle_narrow=(0.0, 70.0),
-                           angle_max=(0.0, 70.0), vertical_band_deg=0.0, vp_band=(-9.0, 9.0),
+        self.cfg = replace(cfg, channel=cfg.side_channel, exclude=(), tophat=cfg.side_tophat,
+                           angle_narrow=(0.0, 70.0), angle_max=(0.0, 70.0),
+                           vertical_band_deg=0.0, vp_band=(-9.0, 9.0),
                            ridge_min_support=0.15, min_length=0.25)
         self.pre = Preprocessor(self.cfg, channel=cfg.side_channel, region=self.ros)
         self.gain = cfg.offtrack_gain

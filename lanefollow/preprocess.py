@@ -15,7 +15,8 @@ from lanefollow.config import LaneConfig, Rect
 def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
     """An 8-bit image in which lane markings are bright.
 
-    ``grey``: luminance. ``red_minus_blue``: R - B, bright for orange/red tape on a white or grey
+    ``grey``: luminance. ``white``: the smallest of B, G, R, high only for white/grey paint, so
+    a coloured surface (red tartan, green grass) drops out. ``red_minus_blue``: R - B, bright for orange/red tape on a white or grey
     floor. ``white_yellow``: the larger of luminance and 2((R+G)/2 - B), so yellow paint, which is
     dark in grey on light asphalt, stands out like white paint.
     """
@@ -31,6 +32,8 @@ def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
     if channel == "grey":
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     b, g, r = cv2.split(img)
+    if channel == "white":
+        return cv2.min(cv2.min(b, g), r)
     if channel == "red_minus_blue":
         return cv2.subtract(r, b)
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -91,6 +94,18 @@ class Preprocessor:
         self.kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k > 1 else None
         b = cfg.blur_ksize
         self.blur = b + 1 - b % 2 if b > 1 else 0
+        self.tophat_frac = cfg.tophat
+        self._tophat_kernels: dict[int, np.ndarray] = {}
+
+    def _tophat(self, chan: np.ndarray, width: int) -> np.ndarray:
+        k = int(round(self.tophat_frac * width)) | 1
+        if k < 3:
+            return chan
+        kern = self._tophat_kernels.get(k)
+        if kern is None:
+            kern = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+            self._tophat_kernels[k] = kern
+        return cv2.morphologyEx(chan, cv2.MORPH_TOPHAT, kern)
 
     def crop_box(self, width: int, height: int) -> tuple[int, int, int, int]:
         if self.region is not None:
@@ -109,6 +124,8 @@ class Preprocessor:
             chan = self.clahe.apply(chan)
         if self.blur:
             chan = cv2.GaussianBlur(chan, (self.blur, self.blur), 0)
+        if self.tophat_frac > 0:
+            chan = self._tophat(chan, w)
         marks = chan.astype(np.float32)
         scale = float(self.cfg.process_scale)
         small = chan

@@ -45,14 +45,45 @@ def _profiles(prep: Prepared, p0: np.ndarray, d: np.ndarray, n: np.ndarray, ts: 
     return prof
 
 
+def _nanmean(a: np.ndarray) -> np.ndarray:
+    """Row means ignoring NaN (NaN for all-NaN rows), without numpy's slow nan-functions."""
+    fin = np.isfinite(a)
+    n = fin.sum(axis=1)
+    tot = np.where(fin, a, 0.0).sum(axis=1)
+    with np.errstate(all="ignore"):
+        return np.where(n > 0, tot / np.maximum(n, 1), np.nan)
+
+
+def _polyfit(t: np.ndarray, c: np.ndarray, deg: int) -> np.ndarray:
+    """Least-squares polynomial coefficients, lowest order first (normal equations; t is
+    centred and scaled first, so they are well conditioned)."""
+    t0, s = float(t.mean()), float(np.ptp(t)) or 1.0
+    u = (t - t0) / s
+    if deg == 1:
+        suu = float(u @ u)
+        b_u = float(u @ c) / suu if suu > 1e-12 else 0.0
+        a_u = float(c.mean())
+        return np.array([a_u - b_u * t0 / s, b_u / s])
+    V = np.vander(u, deg + 1, increasing=True)
+    coef_u = np.linalg.solve(V.T @ V + 1e-12 * np.eye(deg + 1), V.T @ c)
+    a, b, q = coef_u  # back to powers of t
+    return np.array([a - b * t0 / s + q * t0 * t0 / (s * s), b / s - 2 * q * t0 / (s * s),
+                     q / (s * s)])
+
+
+def _polyval(coef: np.ndarray, t: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(t, dtype=np.float64)
+    for k in coef[::-1]:
+        out = out * t + k
+    return out
+
+
 def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per profile: centre offset, validity and contrast."""
     n_t, n_o = prof.shape
     q = max(2, n_o // 5)
-    with np.errstate(all="ignore"):
-        bg_l = np.nanmedian(prof[:, :q], axis=1) if n_t else np.zeros(0)
-        bg_r = np.nanmedian(prof[:, -q:], axis=1) if n_t else np.zeros(0)
+    bg_l, bg_r = _nanmean(prof[:, :q]), _nanmean(prof[:, -q:])
     c_lo, c_hi = n_o // 4, n_o - n_o // 4
     central = prof[:, c_lo:c_hi]
     filled = np.where(np.isnan(central), -np.inf, central)
@@ -75,8 +106,9 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
         b0, b1 = prof[rows, jr_c - 1], prof[rows, jr_c]
         xr = jr_c - 1 + (b0 - half) / (b0 - b1)
     step = offs[1] - offs[0]
-    centre = offs[0] + 0.5 * (xl + xr) * step
-    width = (xr - xl) * step
+    with np.errstate(all="ignore"):
+        centre = offs[0] + 0.5 * (xl + xr) * step
+        width = (xr - xl) * step
     span = offs[-1] - offs[0]
     ok &= np.isfinite(centre) & (width > 0) & (width <= cfg.ridge_max_width * span)
     return centre, ok, contrast
@@ -103,8 +135,8 @@ def _robust_line(t: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for _ in range(4):
         if keep.sum() < 3:
             break
-        b, a = np.polyfit(t[keep], c[keep], 1)
-        coef = np.array([a, b])
+        coef = _polyfit(t[keep], c[keep], 1)
+        a, b = coef
         r = c - (a + b * t)
         mad = np.median(np.abs(r[keep])) * 1.4826
         new = np.abs(r) <= max(3.0 * mad, 0.5)
@@ -115,20 +147,23 @@ def _robust_line(t: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _straight_range(t: np.ndarray, c: np.ndarray, tol: float, min_span: float) -> np.ndarray:
-    """Mask of the samples kept after trimming the far end until the centres are straight."""
-    keep = np.ones(t.size, bool)
+    """Mask of the samples kept after trimming the far end until the centres are straight.
+
+    For centres on a parabola with second coefficient q over a span L, the best straight line
+    misses them by up to |q| L^2 / 6 (at the ends), so the span allowed by ``tol`` is
+    sqrt(6 tol / |q|); a few rounds settle it when the bend is not a parabola."""
     t_lo, t_hi = float(t.min()), float(t.max())
-    for _ in range(12):
-        sel = keep & (t <= t_hi)
-        if sel.sum() < 6 or t_hi - t_lo < min_span:
+    for _ in range(6):
+        sel = t <= t_hi
+        span = t_hi - t_lo
+        if sel.sum() < 6 or span < min_span:
             break
-        tt, cc = t[sel], c[sel]
-        lin = np.polyval(np.polyfit(tt, cc, 1), tt)
-        quad = np.polyval(np.polyfit(tt, cc, 2), tt)
-        if np.max(np.abs(quad - lin)) <= tol:
+        q = abs(float(_polyfit(t[sel], c[sel], 2)[2]))
+        allowed = math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
+        if span <= allowed * 1.02:
             break
-        t_hi = t_lo + 0.85 * (t_hi - t_lo)
-    return keep & (t <= t_hi)
+        t_hi = t_lo + max(min(allowed, 0.9 * span), 0.5 * span)
+    return t <= t_hi
 
 
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
@@ -183,7 +218,10 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         contrast_med = float(np.median(contrast[ok]))
         fit = MarkingFit((float(pb[0]), float(pb[1]), float(pt[0]), float(pt[1])),
                          int(t.size), rms, contrast_med)
-        # next pass samples along the refined line, over the whole ROI again
+        # next pass samples along the refined line, over the whole ROI again (not needed when
+        # the coarse line was already on the marking centre)
+        if max(abs(a), abs(a + b * length)) < 0.5:
+            break
         angle = math.atan2(pt[0] - pb[0], pb[1] - pt[1])
         x_ref = float(pb[0] - (y_ref - pb[1]) * math.tan(angle))
     return fit

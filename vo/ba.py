@@ -81,7 +81,8 @@ def bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int = 6,
     cost0 = cost = _cost(r, huber_px)
     lam = 1e-3
     it = 0
-    for it in range(1, iterations + 1):
+    for _ in range(iterations):
+        it += 1
         w = _weights(np.linalg.norm(r, axis=1), huber_px)
         # projection Jacobian d(u,v)/d(Xc): O×2×3
         Jp = np.zeros((len(r), 2, 3))

@@ -110,6 +110,8 @@ def load_camera(path: str | Path, size: tuple[int, int] | None = None) -> Pinhol
     """
     p = Path(path)
     text = _read_text(p)
+    if not text.strip():
+        raise VOError("calibration file is empty", p)
     ext = p.suffix.lower()
     head = text.lstrip()[:1]
     if ext == ".json" or head in ("{", "["):
@@ -176,10 +178,13 @@ def _size_int(v: object, what: str, path: Path | None) -> int:
 def _dist_tuple(v: object, path: Path | None) -> tuple[float, ...]:
     if v is None:
         return ()
-    if not isinstance(v, list | tuple | np.ndarray):
+    if isinstance(v, np.ndarray):
+        v = v.ravel().tolist()
+    if not isinstance(v, list | tuple):
         raise VOError("distortion must be a list of numbers", path)
-    d = tuple(_finite_float(x, "distortion coefficient", path) for x in np.ravel(np.asarray(v,
-                                                                                          dtype=object)))
+    if len(v) == 1 and isinstance(v[0], list | tuple):  # a 1xN matrix written as [[...]]
+        v = v[0]
+    d = tuple(_finite_float(x, "distortion coefficient", path) for x in v)
     if len(d) not in _DIST_LENGTHS:
         raise VOError(f"distortion has {len(d)} coefficients; OpenCV takes 4, 5, 8, 12 or 14",
                       path)
@@ -284,7 +289,7 @@ def _camera_from_filestorage(p: Path, text: str, size: tuple[int, int] | None) -
         text = "%YAML:1.0\n" + text
     try:
         fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except cv2.error as e:
+    except (cv2.error, SystemError) as e:  # SystemError: OpenCV's binding on some bad input
         raise VOError(f"cv2.FileStorage cannot parse it ({getattr(e, 'err', '') or 'error'})",
                       p) from None
     what = "the file"
@@ -312,7 +317,7 @@ def _camera_from_filestorage(p: Path, text: str, size: tuple[int, int] | None) -
         h = fs.getNode("image_height")
         width = _size_int(w.real(), "image_width", p) if not w.empty() else None
         height = _size_int(h.real(), "image_height", p) if not h.empty() else None
-    except cv2.error as e:
+    except (cv2.error, SystemError) as e:
         raise VOError(f"bad OpenCV calibration file: cannot read {what} "
                       f"({getattr(e, 'err', '') or 'parse error'})", p) from None
     finally:
@@ -336,6 +341,11 @@ def camera_from_yaml_text(text: str, path: Path | None = None,
         data = cm.get("data") if isinstance(cm, dict) else cm
         K = _matrix(data, 3, 3, "camera_matrix.data", path)
         fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        dmodel = str(d.get("distortion_model", "plumb_bob"))
+        if dmodel not in ("plumb_bob", "rational_polynomial", "radtan", "radial-tangential",
+                          "None", "none"):
+            raise VOError(f"distortion_model {dmodel!r} is not supported (plumb_bob / "
+                          "rational_polynomial only; fisheye needs another camera model)", path)
         dc = d.get("distortion_coefficients")
         dist_v = dc.get("data") if isinstance(dc, dict) else dc
         w, h = d.get("image_width"), d.get("image_height")

@@ -34,6 +34,7 @@ class VOConfig:
     # ``None`` = per-feature default (sift/rootsift 0.5, orb 1.0).
     detect_scale: float | None = None
     orb_fast_threshold: int = 12
+    orb_levels: int = 4               # fewer levels: fewer coarse, poorly localised corners
     # ---- correspondences --------------------------------------------------------------------
     matcher: str = "bf"               # bf | flann | klt
     ratio: float = 0.7                # Lowe ratio test; seed study value 0.7, settable 0.5-0.95
@@ -53,6 +54,8 @@ class VOConfig:
     min_inliers: int = 30             # fewer = degenerate frame
     init_parallax_px: float = 12.0    # rotation-compensated median flow needed to start the map
     # ---- map, PnP, keyframes ------------------------------------------------------------------
+    # After PnP, the window's map points are projected and matched within this radius (0 = off).
+    search_radius_px: float = 10.0
     pnp_threshold_px: float = 2.0
     pnp_iterations: int = 100
     min_pnp_points: int = 20
@@ -63,14 +66,18 @@ class VOConfig:
     tri_min_angle_deg: float = 0.5      # triangulation: minimum ray angle
     tri_max_reproj_px: float = 2.0
     # ---- bundle adjustment ------------------------------------------------------------------
-    ba_window: int = 5                  # keyframes in the sliding window (0 = no BA)
+    ba_window: int = 7                  # keyframes in the sliding window (0 = no BA)
     ba_iterations: int = 6
     ba_huber_px: float = 1.5
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).
     camera_height: float | None = None
     ground_max_tilt_deg: float = 25.0   # allowed angle between plane normal and camera y axis
-    ground_min_points: int = 15
+    ground_min_points: int = 12
+    # Single-keyframe plane fits scatter by ~10 % (kitti06); the map's scale drifts far more
+    # slowly, so keyframe scales are averaged with a Gaussian of this many keyframes.
+    ground_window: float = 50.0
+    max_lost: int = 3                   # frames lost in a row before the map is restarted
     # ---- misc ---------------------------------------------------------------------------------
     max_frames: int | None = None
 

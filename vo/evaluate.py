@@ -1,9 +1,10 @@
 """Trajectory error metrics: alignment, ATE, RPE and the KITTI odometry segment metric.
 
 Pure functions over :class:`vo.trajectory.Trajectory` (or N×4×4 arrays); poses are
-camera-to-world. The two trajectories given to a metric must already be in correspondence
-(same length, pose i of one matches pose i of the other); :func:`associate_trajectories`
-makes them so (by timestamp, or by index).
+camera-to-world. The two trajectories given to a metric must be in correspondence (pose i
+of one matches pose i of the other): arrays or equal-length Trajectories are taken as is, two
+Trajectories of different lengths are associated by timestamp first (20 ms), and
+:func:`associate_trajectories` does it explicitly (by timestamp, or by index).
 
 - Alignment (:func:`umeyama`, :func:`align`): least-squares similarity / rigid transform of the
   estimate's positions onto the reference's (Umeyama 1991), ``"sim3"``, ``"se3"`` or ``"none"``.
@@ -35,6 +36,15 @@ ALIGNMENTS = ("sim3", "se3", "none")
 def _poses(t: Trajectory | np.ndarray) -> np.ndarray:
     p = t.poses if isinstance(t, Trajectory) else np.asarray(t, dtype=np.float64)
     return p.reshape(-1, 4, 4)
+
+
+def _paired(ref: Trajectory | np.ndarray, est: Trajectory | np.ndarray,
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Pose arrays in correspondence. Two Trajectories of different lengths (frames the
+    estimate skipped, or GT missing for some frames) are associated by timestamp (20 ms)."""
+    if isinstance(ref, Trajectory) and isinstance(est, Trajectory) and len(ref) != len(est):
+        ref, est = associate_trajectories(ref, est, by="time")
+    return _poses(ref), _poses(est)
 
 
 def _same_length(ref: np.ndarray, est: np.ndarray) -> None:
@@ -107,8 +117,7 @@ def align(ref: Trajectory | np.ndarray, est: Trajectory | np.ndarray, method: st
     """The estimate's poses aligned onto ``ref`` (positions only) and the transform used."""
     if method not in ALIGNMENTS:
         raise VOError(f"unknown alignment {method!r} (expected one of {', '.join(ALIGNMENTS)})")
-    R_ = _poses(ref)
-    E = _poses(est)
+    R_, E = _paired(ref, est)
     _same_length(R_, E)
     if method == "none":
         return E.copy(), Alignment("none", np.eye(3), np.zeros(3), 1.0)
@@ -152,9 +161,11 @@ class ATEResult:
 
 def ate(ref: Trajectory | np.ndarray, est: Trajectory | np.ndarray, align_method: str = "sim3",
         ) -> ATEResult:
-    """Absolute trajectory error (position part) after ``align_method`` alignment."""
-    P = _poses(ref)
-    aligned, al = align(ref, est, align_method)
+    """Absolute trajectory error (position part) after ``align_method`` alignment.
+
+    ``errors[i]`` belongs to pose i of ``ref`` (after association, if it was needed)."""
+    P, E = _paired(ref, est)
+    aligned, al = align(P, E, align_method)
     err = np.linalg.norm(P[:, :3, 3] - aligned[:, :3, 3], axis=1)
     return ATEResult(ErrorStats.of(err), err, al, aligned)
 
@@ -190,7 +201,7 @@ def _inv(T: np.ndarray) -> np.ndarray:
 def rpe(ref: Trajectory | np.ndarray, est: Trajectory | np.ndarray, delta: int = 1,
         all_pairs: bool = False) -> RPEResult:
     """Relative pose error over ``delta`` frames (apply the scale alignment beforehand)."""
-    P, Q = _poses(ref), _poses(est)
+    P, Q = _paired(ref, est)
     _same_length(P, Q)
     if delta < 1:
         raise VOError(f"RPE delta must be >= 1, got {delta}")
@@ -227,7 +238,7 @@ def kitti_errors(ref: Trajectory | np.ndarray, est: Trajectory | np.ndarray,
                  lengths: tuple[float, ...] = KITTI_LENGTHS, step: int = KITTI_STEP,
                  ) -> KittiResult:
     """KITTI devkit t_rel (%) / r_rel (deg/100 m). Both trajectories in the same scale."""
-    P, Q = _poses(ref), _poses(est)
+    P, Q = _paired(ref, est)
     _same_length(P, Q)
     d = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))))
     total = float(d[-1])
@@ -239,31 +250,32 @@ def kitti_errors(ref: Trajectory | np.ndarray, est: Trajectory | np.ndarray,
         lengths = tuple(round(L * scale, 6) for L in lengths)
         step = 1
         note = (f"sequence is only {total:.1f} m long (KITTI uses 100-800 m segments): used "
-                f"segments of {lengths[0]:g}-{lengths[-1]:g} m (10-80 % of the path); not "
+                f"segments of {lengths[0]:.2f}-{lengths[-1]:.2f} m (10-80 % of the path); not "
                 "comparable to KITTI leaderboard figures")
-    t_errs: list[float] = []
-    r_errs: list[float] = []
-    per: dict[float, list[tuple[float, float]]] = {L: [] for L in lengths}
+    firsts = np.arange(0, len(P), step)
+    t_parts: list[np.ndarray] = []
+    r_parts: list[np.ndarray] = []
+    per_length: dict[float, tuple[float, float, int]] = {}
     invP, invQ = _inv(P), _inv(Q)
-    for first in range(0, len(P), step):
-        for L in lengths:
-            last = int(np.searchsorted(d, d[first] + L, side="right"))
-            if last >= len(P):
-                continue
-            dP = invP[first] @ P[last]
-            dQ = invQ[first] @ Q[last]
-            E = _inv(dQ[None])[0] @ dP
-            te = float(np.linalg.norm(E[:3, 3])) / L
-            re = float(rotation_angle(E[None, :3, :3])[0]) / L
-            t_errs.append(te)
-            r_errs.append(re)
-            per[L].append((te, re))
-    if not t_errs:
+    for L in lengths:
+        last = np.searchsorted(d, d[firsts] + L, side="right")
+        ok = last < len(P)
+        if not ok.any():
+            continue
+        f, la = firsts[ok], last[ok]
+        dP = invP[f] @ P[la]
+        dQ = invQ[f] @ Q[la]
+        E = _inv(dQ) @ dP
+        te = np.linalg.norm(E[:, :3, 3], axis=1) / L
+        re = rotation_angle(E[:, :3, :3]) / L
+        t_parts.append(te)
+        r_parts.append(re)
+        per_length[L] = (100.0 * float(te.mean()), float(np.degrees(re.mean())) * 100, len(te))
+    t_errs = np.concatenate(t_parts) if t_parts else np.zeros(0)
+    r_errs = np.concatenate(r_parts) if r_parts else np.zeros(0)
+    if len(t_errs) == 0:
         return KittiResult(float("nan"), float("nan"), tuple(lengths), 0, {},
                            (note + "; " if note else "") + "no complete segment")
-    per_length = {L: (100 * float(np.mean([e[0] for e in v])),
-                      float(np.degrees(np.mean([e[1] for e in v]))) * 100, len(v))
-                  for L, v in per.items() if v}
     return KittiResult(100.0 * float(np.mean(t_errs)), float(np.degrees(np.mean(r_errs))) * 100,
                        tuple(lengths), len(t_errs), per_length, note)
 

@@ -94,7 +94,7 @@ class FeatureExtractor:
     """
 
     def __init__(self, kind: str = "sift", n_features: int = 1000, grid: tuple[int, int] = (4, 8),
-                 scale: float = 1.0, fast_threshold: int = 12) -> None:
+                 scale: float = 1.0, fast_threshold: int = 12, orb_levels: int = 8) -> None:
         if kind not in ("orb", "sift", "rootsift"):
             raise VOError(f"unknown feature type {kind!r} (orb, sift, rootsift)")
         self.kind = kind
@@ -104,7 +104,7 @@ class FeatureExtractor:
         # Detect a pool ~2.5x the budget so each cell has candidates to choose from.
         pool = int(self.n * 2.5)
         if kind == "orb":
-            self._det = cv2.ORB_create(nfeatures=pool, scaleFactor=1.2, nlevels=8,
+            self._det = cv2.ORB_create(nfeatures=pool, scaleFactor=1.2, nlevels=orb_levels,
                                        fastThreshold=fast_threshold)
         else:
             self._det = cv2.SIFT_create(nfeatures=pool)

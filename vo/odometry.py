@@ -21,13 +21,24 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from vo.ba import adjust_window
 from vo.camera import PinholeCamera
 from vo.config import VOConfig
 from vo.features import FeatureExtractor, Features
+from vo.ground import apply_frame_scales, ground_height, smooth_scales
 from vo.matching import DescriptorMatcher
-from vo.pose import inv_T, make_T, relative_pose, rotation_parallax, solve_pnp, triangulate
+from vo.pose import (
+    inv_T,
+    make_T,
+    project,
+    refine_pose,
+    relative_pose,
+    rotation_parallax,
+    solve_pnp,
+    triangulate,
+)
 from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
 from vo.vomap import FrameRecord, Keyframe, MapPoints
@@ -45,6 +56,8 @@ class VOStats:
     status: list[str] = field(default_factory=list)
     failed: list[int] = field(default_factory=list)          # frames filled by prediction
     seconds: float = 0.0                                     # processing time, no I/O
+    ground_keyframes: int = 0        # keyframes with a ground plane (camera_height given)
+    metric_scale: float = float("nan")  # median metres per map unit from the ground plane
 
     @property
     def ms_per_frame(self) -> float:
@@ -78,7 +91,8 @@ class MonocularVO:
         self.klt_mode = cfg.matcher == "klt"
         self.extractor = FeatureExtractor(cfg.features, cfg.n_features,
                                           (cfg.grid_rows, cfg.grid_cols),
-                                          cfg.effective_detect_scale, cfg.orb_fast_threshold)
+                                          cfg.effective_detect_scale, cfg.orb_fast_threshold,
+                                          cfg.orb_levels)
         self.matcher = None if self.klt_mode else DescriptorMatcher(
             cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)
         self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px)
@@ -93,6 +107,8 @@ class MonocularVO:
         self.stats = VOStats()
         self._last_T: list[tuple[int, np.ndarray]] = []   # (frame, T_cw) of tracked frames
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # before the map exists
+        self._init_depth = 10.0      # median depth (map units) given to a new map
+        self._lost = 0               # consecutive frames filled by prediction
         # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
         self._pyr = None
         self._trk_raw = np.zeros((0, 2))
@@ -114,6 +130,8 @@ class MonocularVO:
         st.status.append(rec.status)
         if rec.status == "filled":
             st.failed.append(len(self.records) - 1)
+        else:
+            self._lost = 0
         st.seconds += time.perf_counter() - t0
         return rec
 
@@ -122,7 +140,32 @@ class MonocularVO:
         poses = np.empty((len(self.records), 4, 4))
         for i, r in enumerate(self.records):
             poses[i] = inv_T(r.T_rel @ self.kfs[r.kf_id].T_cw)
-        return Trajectory(np.array([r.timestamp for r in self.records]), poses)
+        traj = Trajectory(np.array([r.timestamp for r in self.records]), poses)
+        if self.cfg.camera_height is not None and len(traj):
+            traj = self._metric(traj)
+        return traj
+
+    def _metric(self, traj: Trajectory) -> Trajectory:
+        """Metric scale from the ground plane under each keyframe (``camera_height``)."""
+        cfg = self.cfg
+        frames, scales = [], []
+        for kf in self.kfs.values():
+            ok = self.map.valid(kf.pids)
+            if ok.sum() < cfg.ground_min_points:
+                continue
+            Xc = self.map.xyz[kf.pids[ok]] @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
+            h = ground_height(Xc, kf.xy[ok], self.camera.size, self.camera.cx, self.camera.cy,
+                              cfg.ground_max_tilt_deg, cfg.ground_min_points)
+            frames.append(kf.frame)
+            scales.append(np.nan if h is None else cfg.camera_height / h)
+        sc = np.array(scales, dtype=np.float64)
+        self.stats.ground_keyframes = int(np.isfinite(sc).sum())
+        if not np.isfinite(sc).any():
+            log.warning("camera height given but no ground plane found; scale left arbitrary")
+            return traj
+        self.stats.metric_scale = float(np.nanmedian(sc))
+        return apply_frame_scales(traj, smooth_scales(np.array(frames), sc, len(traj),
+                                                      cfg.ground_window))
 
     # ---- correspondences ------------------------------------------------------------------
     def _observe(self, image: np.ndarray) -> _Obs:
@@ -154,7 +197,7 @@ class MonocularVO:
             feats = Features(feats.xy.copy(), feats.descriptors, feats.response)
             feats.xy[q] = raw
         return _Obs(feats, feats_u, q, t, feats_u[q], raw, m.n_candidates, m.n_after_ratio,
-                    pyr)
+                    pyr, float(m.distance.max()) if len(m) else np.inf)
 
     # ---- main step --------------------------------------------------------------------------
     def _process(self, image: np.ndarray, ts: float) -> FrameRecord:
@@ -169,7 +212,7 @@ class MonocularVO:
             return FrameRecord(kf.id, np.eye(4), ts, "keyframe", 0, nb, na)
         kf = self.kf
         if len(ob.kf_i) < max(cfg.min_inliers, 8):
-            return self._filled(ts, nb, na)
+            return self._filled(ts, nb, na, ob, image)
         if not self.initialised:
             return self._initialise(frame, ts, ob, image)
         pids = kf.pids[ob.kf_i]
@@ -183,10 +226,13 @@ class MonocularVO:
         good = ~has
         good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
         sel = np.flatnonzero(good)
+        n_seen = pnp.n_inliers
+        if self.matcher is not None and cfg.search_radius_px > 0:
+            T, n_seen = self._search_by_projection(T, ob, pids[has][pnp.inliers],
+                                                   np.flatnonzero(has)[pnp.inliers])
         self._remember(frame, T)
         R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
         par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
-        n_seen = pnp.n_inliers
         make_kf = (n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1)
                    or n_seen < cfg.kf_min_points or par > cfg.kf_parallax_px
                    or frame - kf.frame >= cfg.kf_max_gap
@@ -199,10 +245,85 @@ class MonocularVO:
             self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur[sel], ob.kf_i[sel]
         return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "tracked", n_seen, nb, na)
 
+    def _search_by_projection(self, T: np.ndarray, ob: _Obs, pids_in: np.ndarray,
+                              corr_in: np.ndarray) -> tuple[np.ndarray, int]:
+        """More 3D-2D matches: project the window's map points with the PnP pose and match
+        them to this frame's unmatched features within ``search_radius_px``; refine the pose.
+
+        Sets ``ob.extra_cur`` / ``ob.extra_pid`` (kept if the frame becomes a keyframe).
+        Returns the refined pose and the number of inlier map points.
+        """
+        cfg = self.cfg
+        ids = sorted(self.kfs)[-max(cfg.ba_window, 3):]
+        cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
+        cand = cand[self.map.valid(cand)]
+        cand = np.setdiff1d(cand, pids_in, assume_unique=False)
+        free = np.ones(len(ob.feats_u), dtype=bool)
+        free[ob.cur_idx] = False
+        fidx = np.flatnonzero(free)
+        if len(cand) == 0 or len(fidx) == 0 or self.map.desc is None:
+            return T, len(pids_in)
+        uv, z = project(T, self.map.xyz[cand], self.K)
+        w, h = self.camera.size
+        vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
+        cand, uv = cand[vis], uv[vis]
+        if len(cand) == 0:
+            return T, len(pids_in)
+        tree = cKDTree(ob.feats_u[fidx])
+        k = min(2, len(fidx))
+        dd, jj = tree.query(uv, k=k, distance_upper_bound=cfg.search_radius_px)
+        dd, jj = dd.reshape(len(uv), k), jj.reshape(len(uv), k)
+        ok0 = np.isfinite(dd[:, 0])
+        if not ok0.any():
+            return T, len(pids_in)
+        cand, jj, dd = cand[ok0], jj[ok0], dd[ok0]
+        D = ob.feats.descriptors
+        md = self.map.desc
+        dist = np.full((len(cand), k), np.inf)
+        for c in range(k):
+            valid = np.isfinite(dd[:, c])
+            f = fidx[jj[valid, c]]
+            dist[valid, c] = _desc_dist(D[f], md[cand[valid]])
+        best = np.argmin(dist, axis=1)
+        d1 = dist[np.arange(len(cand)), best]
+        d2 = dist[np.arange(len(cand)), 1 - best] if k == 2 else np.full(len(cand), np.inf)
+        accept = (d1 <= ob.max_dist) & (d1 < 0.9 * d2)
+        cur = fidx[jj[np.arange(len(cand)), best]][accept]
+        pid = cand[accept]
+        if len(cur) == 0:
+            return T, len(pids_in)
+        order = np.argsort(d1[accept])                    # one map point per feature
+        _, first = np.unique(cur[order], return_index=True)
+        cur, pid = cur[order][first], pid[order][first]
+        X = np.vstack((self.map.xyz[pids_in], self.map.xyz[pid]))
+        uv_all = np.vstack((ob.p_cur[corr_in], ob.feats_u[cur]))
+        T2, inl = refine_pose(T, X, uv_all, self.K, cfg.pnp_threshold_px)
+        if inl.sum() < len(pids_in) * 0.8:                # refinement made things worse
+            return T, len(pids_in)
+        extra_inl = inl[len(pids_in):]
+        ob.extra_cur, ob.extra_pid = cur[extra_inl], pid[extra_inl]
+        return T2, int(inl.sum())
+
     # ---- pieces ---------------------------------------------------------------------------
-    def _filled(self, ts: float, n_before: int, n_after: int) -> FrameRecord:
-        """A frame that could not be tracked: the constant-velocity prediction, counted."""
+    def _filled(self, ts: float, n_before: int, n_after: int, ob: _Obs | None = None,
+                image: np.ndarray | None = None) -> FrameRecord:
+        """A frame that could not be tracked: the constant-velocity prediction, counted.
+
+        After ``max_lost`` such frames in a row the map is abandoned and started again from
+        this frame (at the predicted pose, with the old map's depth as its scale).
+        """
         T = self._predict(len(self.records))
+        self._lost += 1
+        if ob is not None and self._lost >= self.cfg.max_lost and self.kf is not None:
+            if self.initialised:
+                self._init_depth = self._median_depth(self.kf)
+            self.initialised = False
+            self._pending.clear()
+            kf = self._new_keyframe(len(self.records), T, ob, image, None, None)
+            if kf is not None:
+                log.info("frame %d: tracking lost, map restarted", len(self.records))
+                self._lost = 0
+                return FrameRecord(kf.id, np.eye(4), ts, "filled", 0, n_before, n_after)
         if self.kf is None:
             # nothing to refer to yet: a placeholder keyframe without features
             kf = Keyframe(len(self.kfs), len(self.records), T, np.zeros((0, 2)),
@@ -212,6 +333,14 @@ class MonocularVO:
             return FrameRecord(kf.id, np.eye(4), ts, "filled", 0, n_before, n_after)
         return FrameRecord(self.kf.id, T @ inv_T(self.kf.T_cw), ts, "filled", 0,
                            n_before, n_after)
+
+    def _median_depth(self, kf: Keyframe) -> float:
+        ok = self.map.valid(kf.pids)
+        if not ok.any():
+            return self._init_depth
+        X = self.map.xyz[kf.pids[ok]]
+        z = (X @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3])[:, 2]
+        return float(np.median(z[z > 0])) if (z > 0).any() else self._init_depth
 
     def _predict(self, frame: int) -> np.ndarray:
         if not self._last_T:
@@ -240,20 +369,22 @@ class MonocularVO:
                             cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers,
                             cfg.init_parallax_px)
         if rel.kind == "failed":
-            return self._filled(ts, nb, na)
+            return self._filled(ts, nb, na, ob, image)
         if rel.kind == "ok":
-            T = make_T(rel.R, rel.t) @ kf.T_cw
             inl = rel.inliers
-            X, ok = triangulate(kf.T_cw, T, p_kf[inl], ob.p_cur[inl], self.K,
+            # triangulate in the keyframe's frame with a unit baseline, then fix the scale:
+            # median depth 10 units (or, after a reset, the depth the old map had)
+            T_rel = make_T(rel.R, rel.t)
+            X, ok = triangulate(np.eye(4), T_rel, p_kf[inl], ob.p_cur[inl], self.K,
                                 cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
             if ok.sum() >= max(cfg.min_pnp_points, 40):
-                # Before the map exists every keyframe sits at the origin, so scaling about
-                # the origin is safe: make the median depth in the first keyframe 10 units.
-                d = np.median((X[ok] @ kf.T_cw[:3, :3].T)[:, 2])
-                s = 10.0 / max(d, 1e-9)
-                T[:3, 3] *= s
-                ids = self.map.add(X[ok] * s)
+                s = self._init_depth / max(float(np.median(X[ok, 2])), 1e-9)
+                T_rel[:3, 3] *= s
+                T = T_rel @ kf.T_cw
+                Tw = inv_T(kf.T_cw)
+                Xw = (X[ok] * s) @ Tw[:3, :3].T + Tw[:3, 3]
                 sel = np.flatnonzero(inl)[ok]
+                ids = self.map.add(Xw, None if kf.desc is None else kf.desc[ob.kf_i[sel]])
                 kf.pids[ob.kf_i[sel]] = ids
                 self.initialised = True
                 self._remember(frame, T)
@@ -303,7 +434,7 @@ class MonocularVO:
         rel = relative_pose(kf.xy[ob.kf_i], ob.p_cur, self.K, cfg.essential_method,
                             cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers, 2.0)
         if rel.kind == "failed":
-            return self._filled(ts, ob.n_before, ob.n_after)
+            return self._filled(ts, ob.n_before, ob.n_after, ob, image)
         pred = self._predict(frame)
         dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
         T = make_T(rel.R, rel.t * dist) @ kf.T_cw
@@ -340,6 +471,8 @@ class MonocularVO:
         if len(xy) < max(cfg.min_inliers, 8):
             return None
         pids = np.full(len(xy), -1, dtype=np.int64)
+        if len(ob.extra_cur):
+            pids[ob.extra_cur] = ob.extra_pid
         if prev is not None and len(sel):
             kf_i, p_cur = ob.kf_i[sel], ob.p_cur[sel]
             old = prev.pids[kf_i]
@@ -349,10 +482,13 @@ class MonocularVO:
                 X, ok = triangulate(prev.T_cw, T, prev.xy[kf_i[~has]], p_cur[~has], self.K,
                                     cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
                 if ok.any():
-                    ids = self.map.add(X[ok])
                     j = np.flatnonzero(~has)[ok]
+                    ids = self.map.add(X[ok], None if desc is None else desc[cur_idx[j]])
                     pids[cur_idx[j]] = ids
                     prev.pids[kf_i[j]] = ids
+        if desc is not None and self.map.desc is not None:
+            m = pids >= 0
+            self.map.desc[pids[m]] = desc[m]             # latest appearance of each point
         kf = Keyframe(len(self.kfs), frame, T.copy(), xy, raw, desc, pids)
         self.kfs[kf.id] = kf
         self.kf = kf
@@ -380,12 +516,22 @@ class _Obs:
     n_before: int = 0
     n_after: int = 0
     pyr: np.ndarray | None = None  # this frame's grey image for LK
+    max_dist: float = np.inf       # largest descriptor distance among the ratio-test matches
+    extra_cur: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    extra_pid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @staticmethod
     def nothing(feats: Features | None = None, feats_u: np.ndarray | None = None,
                 pyr: np.ndarray | None = None) -> _Obs:
         z = np.zeros(0, dtype=np.int64)
         return _Obs(feats, feats_u, z, z.copy(), np.zeros((0, 2)), np.zeros((0, 2)), 0, 0, pyr)
+
+
+def _desc_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise descriptor distance: Hamming for uint8 (binary), L2 otherwise."""
+    if a.dtype == np.uint8:
+        return np.unpackbits(a ^ b, axis=1).sum(axis=1).astype(np.float64)
+    return np.linalg.norm(a.astype(np.float32) - b.astype(np.float32), axis=1)
 
 
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:

@@ -204,3 +204,20 @@ def reprojection_errors(T_cw: np.ndarray, X: np.ndarray, uv: np.ndarray,
                         K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     pr, z = project(T_cw, X, K)
     return np.linalg.norm(pr - uv, axis=1), z
+
+
+def refine_pose(T_cw: np.ndarray, X: np.ndarray, uv: np.ndarray, K: np.ndarray,
+                threshold: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt pose refinement from ``T_cw`` on the points within ``threshold``."""
+    X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+    uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2)
+    e, z = reprojection_errors(T_cw, X, uv, K)
+    inl = (e < 2 * threshold) & (z > 0)
+    if inl.sum() < 6:
+        return T_cw, inl
+    rvec, _ = cv2.Rodrigues(T_cw[:3, :3])
+    tvec = T_cw[:3, 3].reshape(3, 1).copy()
+    rvec, tvec = cv2.solvePnPRefineLM(X[inl], uv[inl], K, None, rvec, tvec)
+    T = make_T(cv2.Rodrigues(rvec)[0], tvec)
+    e, z = reprojection_errors(T, X, uv, K)
+    return T, (e < threshold) & (z > 0)

@@ -30,9 +30,10 @@ class MapPoints:
 
     xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     alive: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    desc: np.ndarray | None = None   # latest descriptor of each point (descriptor mode)
     n: int = 0
 
-    def add(self, X: np.ndarray) -> np.ndarray:
+    def add(self, X: np.ndarray, desc: np.ndarray | None = None) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
         need = self.n + len(X)
         if need > len(self.xyz):
@@ -41,10 +42,17 @@ class MapPoints:
             xyz[: self.n] = self.xyz[: self.n]
             alive = np.zeros(cap, dtype=bool)
             alive[: self.n] = self.alive[: self.n]
+            if desc is not None:
+                d = np.zeros((cap, desc.shape[1]), dtype=desc.dtype)
+                if self.desc is not None:
+                    d[: self.n] = self.desc[: self.n]
+                self.desc = d
             self.xyz, self.alive = xyz, alive
         ids = np.arange(self.n, need)
         self.xyz[ids] = X
         self.alive[ids] = True
+        if desc is not None and self.desc is not None:
+            self.desc[ids] = desc
         self.n = need
         return ids
 

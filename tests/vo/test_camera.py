@@ -145,6 +145,7 @@ def test_euroc_sensor_yaml(tmp_path: Path):
     ("camera.yaml", "image_width: 640\nimage_height: 480\ncamera_matrix:\n  data: [1, 2, 3]\n",
      "9 numbers"),
     ("camera.yaml", "foo: 1\n", "no camera_matrix"),
+    ("camera.yaml", ROS_INFO.replace("plumb_bob", "equidistant"), "not supported"),
     ("camera.yaml", "%YAML:1.0\ncamera_matrix: !!opencv-matrix\n  rows: 3\n", "camera_matrix"),
 ])
 def test_malformed_calibration_names_file(tmp_path: Path, name: str, text: str, match: str):

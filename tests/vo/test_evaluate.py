@@ -142,7 +142,10 @@ def test_align_none_and_perfect():
     with pytest.raises(VOError, match="unknown alignment"):
         align(gt, est, "affine")
     with pytest.raises(VOError, match="associate"):
-        ate(gt, est.subset(np.arange(10)))
+        ate(gt.poses, est.poses[:10])
+    # Trajectories of different lengths are associated by time
+    part = ate(gt, est.subset(np.arange(0, 200, 3)), "sim3")
+    assert len(part.errors) == 67 and part.rmse < 1e-9
 
 
 def test_rotation_angle_small_and_large():

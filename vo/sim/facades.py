@@ -26,7 +26,8 @@ def _text(rng: np.random.Generator) -> str:
     return "".join(rng.choice(list(string.ascii_uppercase + string.digits), n))
 
 
-def _trees(img: np.ndarray, top_z: float, zmax: float, res: float, rng: np.random.Generator) -> None:
+def _trees(img: np.ndarray, top_z: float, zmax: float, res: float,
+           rng: np.random.Generator) -> None:
     """Tree crowns with a ragged top up to ``top_z`` painted over sky rows."""
     h, w = img.shape[:2]
     rough = value_noise((1, w), max(4.0, 1.5 / res), rng, 3)[0]

@@ -100,8 +100,8 @@ PRESETS: dict[str, dict] = {
     # 1:8 kart, seed study: 848x480, centre camera 19 cm above the ground
     "kart": {
         "centre": dict(w=848, h=480, f=560.0, x=0.20, y=0.0, z=0.19, yaw=0.0, pitch=3.0),
-        "left": dict(w=424, h=240, f=240.0, x=0.10, y=0.08, z=0.17, yaw=70.0, pitch=32.0),
-        "right": dict(w=424, h=240, f=240.0, x=0.10, y=-0.08, z=0.17, yaw=-70.0, pitch=32.0),
+        "left": dict(w=424, h=240, f=240.0, x=0.10, y=0.08, z=0.17, yaw=65.0, pitch=26.0),
+        "right": dict(w=424, h=240, f=240.0, x=0.10, y=-0.08, z=0.17, yaw=-65.0, pitch=26.0),
     },
     # full-size SDC go-kart: camera 60 cm above the ground
     "gokart": {
@@ -112,7 +112,8 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def make_rig(preset: str = "kart", cameras: tuple[str, ...] | list[str] = ("centre", "left", "right"),
+def make_rig(preset: str = "kart",
+             cameras: tuple[str, ...] | list[str] = ("centre", "left", "right"),
              width: int | None = None, height: int | None = None) -> list[CameraSpec]:
     """Camera specs of a preset; ``width``/``height`` rescale every camera by W/848, H/480."""
     if preset not in PRESETS:

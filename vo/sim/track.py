@@ -2,8 +2,9 @@
 
 A track file (``vo/sim/tracks/<name>.json``) gives either
 
-* ``"kind": "oval"`` — ``straight_m``, ``inner_radius_m``, ``lanes``, ``lane_width_m``: two straights
-  along x joined by two exact semicircles (the inner kerb has radius ``inner_radius_m``), or
+* ``"kind": "oval"`` — ``straight_m``, ``inner_radius_m``, ``lanes``, ``lane_width_m``: two
+  straights along x joined by two exact semicircles (the inner kerb has radius
+  ``inner_radius_m``), or
 * ``"kind": "spline"`` — ``points`` as ``[x, y, road_width]`` control points (metres, world ENU),
   joined by a closed centripetal Catmull-Rom spline; the road width is splined the same way and
   split into ``lanes`` equal lanes.
@@ -18,7 +19,7 @@ its centre at ``d = w/2 - (k - 0.5) * w / lanes``.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -47,6 +48,7 @@ class Track:
     lanes: int
     line_width: float
     ds: float
+    _tree: object = field(default=None, repr=False, compare=False)
 
     @property
     def length(self) -> float:
@@ -85,7 +87,8 @@ class Track:
         f = np.mod(s, self.length) / self.ds
         i0 = np.floor(f).astype(np.int64) % len(self.heading)
         i1 = i0 + 1
-        h1 = np.where(i1 >= len(self.heading), self.heading[0] + self._turn, self.heading[i1 % len(self.heading)])
+        n = len(self.heading)
+        h1 = np.where(i1 >= n, self.heading[0] + self._turn, self.heading[i1 % n])
         w = f - np.floor(f)
         return self.heading[i0] * (1 - w) + h1 * w
 
@@ -116,18 +119,18 @@ class Track:
     def nearest_s(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(s, d) of the nearest centre-line sample for each point (M, 2); brute force in chunks."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        from scipy.spatial import cKDTree
+
         sub = max(1, int(round(0.2 / self.ds)))
-        c = self.xy[::sub]
-        out_i = np.empty(len(xy), dtype=np.int64)
-        for a in range(0, len(xy), 4096):
-            d2 = ((xy[a:a + 4096, None, :] - c[None]) ** 2).sum(-1)
-            out_i[a:a + 4096] = np.argmin(d2, axis=1) * sub
-        # refine around the coarse hit
-        best = out_i.copy()
+        if self._tree is None:
+            object.__setattr__(self, "_tree", cKDTree(self.xy[::sub]))
+        _, coarse = self._tree.query(xy)
+        coarse = coarse * sub
+        best = coarse.copy()
         bd = np.full(len(xy), np.inf)
         for off in range(-sub, sub + 1):
-            j = (out_i + off) % len(self.xy)
-            dd = ((xy - self.xy[j]) ** 2).sum(-1)
+            j = (coarse + off) % len(self.xy)
+            dd = (xy[:, 0] - self.xy[j, 0]) ** 2 + (xy[:, 1] - self.xy[j, 1]) ** 2
             m = dd < bd
             bd[m], best[m] = dd[m], j[m]
         th = self.heading[best]
@@ -139,7 +142,8 @@ class Track:
 
 # ---- construction ----------------------------------------------------------------------------
 
-def _resample_closed(pts: np.ndarray, widths: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
+def _resample_closed(pts: np.ndarray, widths: np.ndarray, ds: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """Resample a dense closed polyline at uniform arc length ``ds`` (lap length rounded to ds)."""
     seg = np.linalg.norm(np.diff(np.vstack((pts, pts[:1])), axis=0), axis=1)
     cum = np.concatenate(([0.0], np.cumsum(seg)))

@@ -97,13 +97,19 @@ def _wall_loops(track: Track, fx0: float, fy1: float, cres: float, d: np.ndarray
         c = c.reshape(-1, 2).astype(np.float64)
         return np.column_stack((fx0 + c[:, 0] * cres, fy1 - c[:, 1] * cres))
 
+    def oriented(p: np.ndarray, ccw: bool) -> np.ndarray:
+        # the track must lie to the RIGHT of the wall's direction so that the atlas (and any
+        # text on it) reads left-to-right from the track: outer wall clockwise, islands ccw
+        area = 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+        return p if (area > 0) == ccw else p[::-1].copy()
+
     cs, _ = _contours(dist <= outer_gap, cv2.RETR_EXTERNAL)
-    loops += [to_world(cv2.approxPolyDP(max(cs, key=len), 1.0, True))]
+    loops += [oriented(to_world(cv2.approxPolyDP(max(cs, key=len), 1.0, True)), False)]
     cs, hier = _contours(dist <= inner_gap, cv2.RETR_CCOMP)
     if hier is not None:
         for c, h in zip(cs, hier[0], strict=True):
             if h[3] >= 0 and cv2.contourArea(c) * cres * cres > 4.0:  # a hole: enclosed infield
-                loops.append(to_world(cv2.approxPolyDP(c, 1.0, True)))
+                loops.append(oriented(to_world(cv2.approxPolyDP(c, 1.0, True)), True))
     # poles beside the track, each a small square loop
     n_poles = int(sur.get("poles", 0))
     gap = float(sur.get("pole_gap_m", 0.8))
@@ -151,6 +157,8 @@ def _build_walls(loops: list[np.ndarray], rng: np.random.Generator) -> tuple[Wal
                 c += n
         # large-scale weathering so repeated facade kinds still differ
         wn = value_noise((rows, total), 60.0, rng, 2)
+        sky = np.all(strip == SKY.astype(np.uint8), axis=2)
+        wn[sky] = 0.0
         strip = np.clip(strip * (1.0 + 0.10 * wn[..., None]), 0, 255).astype(np.uint8)
         strips.append(strip)
         strips.append(np.empty((rows, 8, 3), np.uint8))
@@ -293,7 +301,8 @@ def build_world(track: Track, seed: int, n: Nuisances) -> World:
                           int(rng.integers(1, 3)), cv2.LINE_AA, 3)
     for _ in range(int(track.length / 4)):  # oil stains and patches, on and off the road
         s0 = rng.uniform(0, track.length)
-        c = track.point(np.array(s0), np.array(rng.uniform(-0.6, 0.6) * float(track.width_at(np.array(s0)))))
+        w0 = float(track.width_at(np.array(s0)))
+        c = track.point(np.array(s0), np.array(rng.uniform(-0.6, 0.6) * w0))
         ax = (int(rng.uniform(0.1, 0.6) / GROUND_RES), int(rng.uniform(0.05, 0.3) / GROUND_RES))
         cen = (int((c[0] - x0) / GROUND_RES), int((y1 - c[1]) / GROUND_RES))
         cv2.ellipse(dark, cen, ax, float(rng.uniform(0, 180)), 0, 360,

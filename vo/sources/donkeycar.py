@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -98,16 +99,17 @@ def read_manifest(path: Path) -> tuple[list[str], set[int]]:
     return paths, deleted
 
 
-def _num(rec: dict, key: str, default: float | None, where: str) -> float:
+def _num(rec: dict, key: str, default: float | None, cat: Path, lineno: int) -> float:
     v = rec.get(key, default)
-    if v is None or isinstance(v, bool) or not isinstance(v, int | float):
-        raise VOError(f"{where}: {key!r} missing or not a number")
+    if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise VOError(f"line {lineno}: {key!r} missing or not a number", cat)
     return float(v)
 
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
-         pilot: bool = False, max_frames: int | None = None, stride: int = 1, indices=None,
-         grey: bool | None = None, **kw) -> ImageSequence:
+         pilot: bool = False, max_frames: int | None = None, stride: int = 1,
+         indices: Sequence[int] | None = None, grey: bool | None = None,
+         **kw) -> ImageSequence:
     """Open a donkeycar tub v2 folder (see the module doc)."""
     reject_unknown_options(kw, "donkeycar")
     path = Path(path)
@@ -125,7 +127,6 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
                 bad_lines += 1
                 log.warning("%s: line %d is not a JSON record; skipped", cat, lineno)
                 continue
-            where = f"{cat}: line {lineno}"
             idx = rec.get("_index")
             if isinstance(idx, bool) or not isinstance(idx, int):
                 raise VOError(f"line {lineno}: record without an integer _index", cat)
@@ -134,7 +135,7 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
             img = rec.get("cam/image_array")
             if not isinstance(img, str) or not img:
                 raise VOError(f"line {lineno}: record without cam/image_array", cat)
-            _num(rec, "_timestamp_ms", None, where)
+            _num(rec, "_timestamp_ms", None, cat, lineno)
             records[idx] = rec
     if not records:
         raise VOError("the tub has no records", path)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -88,7 +89,8 @@ def read_groundtruth(path: Path) -> Trajectory:
 
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *, cam: int = 0,
-         max_frames: int | None = None, stride: int = 1, indices=None, grey: bool | None = None,
+         max_frames: int | None = None, stride: int = 1, indices: Sequence[int] | None = None,
+         grey: bool | None = None,
          **kw) -> ImageSequence:
     """Open a EuRoC/ASL sequence (see the module doc)."""
     reject_unknown_options(kw, "euroc")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -135,7 +136,8 @@ def gt_from_tum(gt_file: Path, times: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
-         max_frames: int | None = None, stride: int = 1, indices=None, grey: bool | None = None,
+         max_frames: int | None = None, stride: int = 1, indices: Sequence[int] | None = None,
+         grey: bool | None = None,
          **kw) -> ImageSequence:
     """Open a shared-data style folder (see the module doc)."""
     reject_unknown_options(kw, "folder")

@@ -8,6 +8,7 @@ The calibration is ``camera=`` (a :class:`PinholeCamera`, a calibration file, or
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ def detect(path: Path) -> bool:
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
          fps: float | None = None, max_frames: int | None = None, stride: int = 1,
-         indices=None, grey: bool | None = None, **kw) -> ImageSequence:
+         indices: Sequence[int] | None = None, grey: bool | None = None, **kw) -> ImageSequence:
     """Open a plain image folder (see the module doc)."""
     reject_unknown_options(kw, "images")
     path = Path(path)

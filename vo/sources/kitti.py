@@ -15,6 +15,7 @@ Open the dataset root with ``sequence="06"`` (``--sequence``), or the sequence f
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +75,8 @@ def _seq_name(sequence: str | int) -> str:
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
          sequence: str | int | None = None, cam: int = 0, max_frames: int | None = None,
-         stride: int = 1, indices=None, grey: bool | None = None, **kw) -> ImageSequence:
+         stride: int = 1, indices: Sequence[int] | None = None, grey: bool | None = None,
+         **kw) -> ImageSequence:
     """Open a KITTI odometry sequence (see the module doc)."""
     reject_unknown_options(kw, "kitti")
     seq = resolve_sequence(Path(path), sequence)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -83,11 +84,14 @@ def default_camera(path: Path) -> tuple[str, PinholeCamera] | None:
 
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
-         max_frames: int | None = None, stride: int = 1, indices=None, grey: bool | None = None,
+         max_frames: int | None = None, stride: int = 1, indices: Sequence[int] | None = None,
+         grey: bool | None = None,
          **kw) -> ImageSequence:
     """Open a TUM RGB-D sequence folder (see the module doc)."""
     reject_unknown_options(kw, "tum")
     path = Path(path)
+    if not (path / "rgb.txt").is_file():
+        raise VOError("not a TUM RGB-D folder (no rgb.txt)", path)
     times, names = read_list(path / "rgb.txt")
     files = [path / n for n in names]
     order = np.argsort(times, kind="stable")

@@ -12,7 +12,7 @@ been read once, then the number actually decoded.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +116,8 @@ def _find_camera(path: Path) -> Path | None:
 
 
 def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
-         max_frames: int | None = None, stride: int = 1, indices=None, grey: bool | None = None,
+         max_frames: int | None = None, stride: int = 1, indices: Sequence[int] | None = None,
+         grey: bool | None = None,
          **kw) -> VideoSource:
     """Open a video file (see the module doc)."""
     import cv2
@@ -124,7 +125,7 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
     reject_unknown_options(kw, "video")
     path = Path(path)
     if not path.is_file():
-        raise VOError("video file not found", path)
+        raise VOError("expected a video file" if path.exists() else "video file not found", path)
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():

@@ -1,0 +1,270 @@
+"""``kartvo lane detect | eval | steer``: lane-boundary detection, its evaluation, and the steer
+derived over a recording against the recorded manual and the ideal steer."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from lanefollow import LaneError
+from lanefollow.config import LaneConfig, load_config, parse_set, preset_names
+from lanefollow.evaluate import DEFAULT_THRESHOLD_PX, evaluate, ideal_steer, load_labels
+from lanefollow.files import (
+    Annotator,
+    detections_json,
+    entry,
+    is_recording,
+    iter_items,
+    open_frames,
+    read_lateral,
+    write_json,
+)
+from vo.cliutil import apply_common, make_parser, progress
+from vo.fileio import atomic_write_text
+
+log = logging.getLogger("lanefollow")
+
+USAGE = """usage: kartvo lane {detect,eval,steer} ...
+
+  detect SOURCE -o detections.json   lane boundaries of every image (kartvo-lane-labels/1 JSON)
+  eval LABELS DETECTIONS             confusion matrix, precision/recall/F1, MAPD per side
+  steer SOURCE                       derived steer over a recording vs manual and ideal steer
+
+Run 'kartvo lane COMMAND --help' for a command's options."""
+
+
+def _config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="kart",
+                   help=f"settings preset: {', '.join(preset_names())} or a TOML file "
+                        "(default kart)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting (repeatable), e.g. --set canny_low=30")
+
+
+def _config(args: argparse.Namespace) -> LaneConfig:
+    return load_config(args.preset, **parse_set(args.set))
+
+
+def cmd_detect(argv: list[str]) -> int:
+    from lanefollow.boundaries import LaneDetector
+
+    p = make_parser("lane detect", "Detect the ego lane's boundaries in every image of SOURCE "
+                    "(a frame source, a labels file's images, one image or a video).")
+    p.add_argument("source")
+    _config_args(p)
+    p.add_argument("-o", "--out", required=True, help="detections JSON")
+    p.add_argument("--annotate", help="overlay images: a folder, or a video (.mp4/.avi)")
+    p.add_argument("--cam", default="centre", help="camera of a kart recording (default centre)")
+    p.add_argument("--max-frames", type=int, default=None)
+    args = p.parse_args(argv)
+    apply_common(args)
+    cfg = _config(args)
+    items, total, _ = iter_items(args.source, args.cam, args.max_frames)
+    det = LaneDetector(cfg)
+    ann = Annotator(args.annotate) if args.annotate else None
+    out = []
+    n_found = [0, 0, 0]
+    try:
+        for it in progress(items, total, "detect"):
+            b = det.detect(it.image)
+            n_found[b.count] += 1
+            out.append(entry(it.key, it.image, b))
+            if ann is not None:
+                ann.add(it.key, it.image, b)
+    finally:
+        if ann is not None:
+            ann.close()
+    write_json(args.out, detections_json(out, str(args.preset)))
+    print(f"{len(out)} images: both boundaries {n_found[2]}, one {n_found[1]}, none "
+          f"{n_found[0]} -> {args.out}")
+    return 0
+
+
+def cmd_eval(argv: list[str]) -> int:
+    p = make_parser("lane eval", "Score detections against lane labels: image-level confusion "
+                    "matrix, precision, recall, F1 and MAPD per side.")
+    p.add_argument("labels")
+    p.add_argument("detections")
+    p.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD_PX,
+                   help=f"MAPD (px) up to which a detected line is correct (default "
+                        f"{DEFAULT_THRESHOLD_PX:g})")
+    p.add_argument("--json", help="also write the summary and per-image cells here")
+    args = p.parse_args(argv)
+    apply_common(args)
+    labels, _ = load_labels(args.labels)
+    dets_list, _ = load_labels(args.detections)
+    dets = {d["file"]: d for d in dets_list}
+    missing = [e["file"] for e in labels if e["file"] not in dets]
+    if len(missing) == len(labels) and labels:
+        # detections of a differently rooted source: match by file name
+        by_name = {Path(k).name: v for k, v in dets.items()}
+        dets = {e["file"]: by_name[Path(e["file"]).name] for e in labels
+                if Path(e["file"]).name in by_name}
+        missing = [e["file"] for e in labels if e["file"] not in dets]
+    if missing:
+        log.warning("%d labelled images have no detection entry (counted as nothing detected), "
+                    "e.g. %s", len(missing), missing[0])
+    res = evaluate(labels, dets, args.threshold)
+    print(res.table())
+    if args.json:
+        write_json(args.json, {"summary": res.summary(), "images": res.per_image})
+    return 0
+
+
+def _rolling(x: np.ndarray, n: int) -> np.ndarray:
+    if len(x) < n or n <= 1:
+        return x
+    k = np.ones(n) / n
+    xf = np.where(np.isfinite(x), x, 0.0)
+    cnt = np.convolve(np.isfinite(x).astype(float), k, "same")
+    with np.errstate(all="ignore"):
+        return np.convolve(xf, k, "same") / cnt
+
+
+def steer_series(source: str | Path, cfg: LaneConfig, max_frames: int | None = None,
+                 sides: bool = True, manual_sign: float = 1.0,
+                 detections: dict[str, dict] | None = None) -> dict[str, np.ndarray]:
+    """Per frame: derived (fused) steer, centre-only steer, boundary count, decision source, and
+    the manual steer (``.controls``) and ideal steer (lateral.csv) where the recording has
+    them. ``detections``, when given, receives each frame's detection (file -> entry)."""
+    from lanefollow.pipeline import LanePipeline
+
+    path = Path(source)
+    items, total, src = iter_items(path, "centre", max_frames)
+    side_src = {}
+    if sides and is_recording(path):
+        for cam in ("left", "right"):
+            if (path / cam / "images").is_dir():
+                side_src[cam] = open_frames(path, cam)
+    camera = getattr(src, "camera", None) if is_recording(path) else None
+    pipe = LanePipeline(cfg, camera=camera)
+    its = {k: iter(v) for k, v in side_src.items()}
+    derived, centre, count, index, source_code = [], [], [], [], []
+    codes = {"centre": 0, "offtrack-left": 1, "offtrack-right": 2, "hold": 3, "stop": 4}
+    for it in progress(items, total, "steer"):
+        side_imgs = {c: next(i, None) for c, i in its.items()}
+        imgs = [None if side_imgs.get(c) is None else side_imgs[c].image
+                for c in ("left", "right")]
+        d = pipe.decide(it.image, imgs[0], imgs[1], sides=bool(side_imgs))
+        if detections is not None:
+            detections[it.key] = d.detected.to_json()
+        derived.append(d.command.steer)
+        centre.append(math.nan if d.centre_steer is None else d.centre_steer)
+        count.append(d.detected.count)
+        index.append(it.index)
+        source_code.append(codes.get(d.command.source, 5))
+    out = {"index": np.array(index, dtype=int), "derived": np.array(derived),
+           "centre": np.array(centre), "boundaries": np.array(count, dtype=int),
+           "source": np.array(source_code, dtype=int)}
+    controls = getattr(src, "controls", None)
+    if controls is not None and "steer" in controls:
+        out["manual"] = manual_sign * np.asarray(controls["steer"], dtype=float)[: len(index)]
+    lat = read_lateral(path) if is_recording(path) else None
+    if lat is not None and "curvature_1pm" in lat and len(index):
+        idx = np.clip(out["index"], 0, len(lat["curvature_1pm"]) - 1)
+        out["ideal"] = ideal_steer(lat["curvature_1pm"][idx], cfg.wheelbase_cm / 100.0,
+                                   cfg.max_wheel_angle_deg)
+        out["lateral_offset_cm"] = lat["lateral_offset_cm"][idx]
+    return out
+
+
+def agreement(derived: np.ndarray, manual: np.ndarray, clear: float = 0.3) -> tuple[float, float]:
+    """(sign agreement where |manual| >= clear, Pearson correlation) over finite pairs."""
+    ok = np.isfinite(derived) & np.isfinite(manual)
+    d, m = derived[ok], manual[ok]
+    sel = np.abs(m) >= clear
+    agree = float(np.mean(np.sign(d[sel]) == np.sign(m[sel]))) if sel.any() else math.nan
+    corr = float(np.corrcoef(d, m)[0, 1]) if d.size > 2 and d.std() > 0 and m.std() > 0 \
+        else math.nan
+    return agree, corr
+
+
+def plot_steer(series: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.arange(len(series["derived"]))
+    fig, ax = plt.subplots(figsize=(11, 3.6))
+    ax.plot(x, series["derived"], lw=0.7, alpha=0.5, color="tab:blue", label="derived steer")
+    ax.plot(x, _rolling(series["derived"], 9), lw=1.6, color="tab:blue",
+            label="derived (rolling mean 9)")
+    if "manual" in series:
+        ax.plot(x, series["manual"], lw=0.8, color="tab:orange", alpha=0.8,
+                label="recorded manual steer")
+    if "ideal" in series:
+        ax.plot(x, series["ideal"], lw=1.6, color="k", ls="--", label="ideal (bicycle model)")
+    bad = series["boundaries"] == 0
+    if bad.any():
+        ax.plot(x[bad], series["derived"][bad], "r.", ms=3, label="no boundary detected")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("steer (+ = right)")
+    ax.set_ylim(-1.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=7, ncol=3)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return Path(out)
+
+
+def cmd_steer(argv: list[str]) -> int:
+    p = make_parser("lane steer", "Derive the steer over a recording and compare it with the "
+                    "recorded manual steer and (with ground truth) the ideal steer.")
+    p.add_argument("source")
+    _config_args(p)
+    p.add_argument("--plot", help="figure (PNG) of derived vs manual vs ideal steer")
+    p.add_argument("--csv", help="per-frame table")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--no-sides", action="store_true", help="centre camera only")
+    p.add_argument("--manual-sign", type=float, default=1.0, choices=(1.0, -1.0),
+                   help="multiply the recorded steer by this (-1 for a car whose log uses "
+                        "positive = left)")
+    args = p.parse_args(argv)
+    apply_common(args)
+    cfg = _config(args)
+    s = steer_series(args.source, cfg, args.max_frames, not args.no_sides, args.manual_sign)
+    n = len(s["derived"])
+    src_names = ["centre", "offtrack-left", "offtrack-right", "hold", "stop"]
+    counts = ", ".join(f"{nm} {int((s['source'] == i).sum())}" for i, nm in enumerate(src_names)
+                       if (s["source"] == i).any())
+    print(f"{n} frames; decisions: {counts}; both boundaries in "
+          f"{int((s['boundaries'] == 2).sum())}")
+    if "manual" in s:
+        a, c = agreement(s["derived"], s["manual"])
+        print(f"vs manual steer: sign agreement {a:.3f} (|manual| >= 0.3), correlation {c:.3f}")
+    if "ideal" in s:
+        err = s["derived"] - s["ideal"]
+        a, c = agreement(s["derived"], s["ideal"], 0.05)
+        print(f"vs ideal steer: MAE {np.mean(np.abs(err)):.3f}, correlation {c:.3f}")
+    if args.csv:
+        keys = list(s)
+        lines = [",".join(keys)] + [",".join(f"{s[k][i]:.5g}" for k in keys) for i in range(n)]
+        atomic_write_text(args.csv, "\n".join(lines) + "\n")
+    if args.plot:
+        plot_steer(s, args.plot, f"{args.source} (preset {args.preset})")
+        print(f"plot -> {args.plot}")
+    return 0
+
+
+COMMANDS = {"detect": cmd_detect, "eval": cmd_eval, "steer": cmd_steer}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        raise LaneError(f"unknown lane command {name!r} (expected detect, eval or steer)")
+    return COMMANDS[name](rest)

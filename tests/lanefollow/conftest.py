@@ -1,0 +1,51 @@
+"""Rendered kart recordings with ground truth for the lane tests (rendered once, then cached).
+
+Two laps' worth of 848x480 centre-camera frames on the UTrack, different on purpose: one lap
+counter-clockwise with the default nuisances and the kart alternating ~35 cm off-centre, one
+clockwise with the harsh nuisances (deep shadows, strong glare, worn and weak lines, tyre marks,
+noise, motion blur, camera vibration) and a zig-zag drive. Together > 500 frames, half in the
+bends. The cache is the kartvo cache folder (``KARTVO_CACHE``); the renderer resumes an
+interrupted render.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+EVAL_RECORDINGS = {
+    "ccw-edge-default": dict(track="utrack", laps=1, seed=3, direction="ccw", profile="edge",
+                             nuisances="default"),
+    "cw-zigzag-harsh": dict(track="utrack", laps=1, seed=4, direction="cw", profile="zigzag",
+                            nuisances="harsh"),
+}
+
+
+def render_eval_recording(name: str, cameras: tuple[str, ...] = ("centre",)) -> Path:
+    from vo.demo import cache_dir
+    from vo.sim.record import render_recording
+
+    opts = dict(EVAL_RECORDINGS[name])
+    suffix = "" if cameras == ("centre",) else "-" + "-".join(cameras)
+    out = cache_dir() / f"lanefollow-eval-{name}{suffix}"
+    if not (out / "COMPLETE").exists():
+        render_recording(out=out, cameras=cameras, progress=False, **opts)
+    return out
+
+
+@pytest.fixture(scope="session")
+def eval_recordings() -> list[Path]:
+    try:
+        import vo.sim.record  # noqa: F401
+    except ImportError as e:  # pragma: no cover - the renderer is part of the repo
+        pytest.skip(f"the kart renderer is not available: {e}")
+    return [render_eval_recording(n) for n in EVAL_RECORDINGS]
+
+
+@pytest.fixture(scope="session")
+def quick_recording() -> Path:
+    """40 frames with all three cameras (the demo's quick recording)."""
+    from vo.demo import ensure_recording
+
+    return ensure_recording(quick=True)

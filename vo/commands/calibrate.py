@@ -1,0 +1,41 @@
+"""``kartvo calibrate IMAGES... --board 9x6 --square 0.025 -o camera.yaml``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from vo.cliutil import apply_common, make_parser
+
+
+def main(argv: list[str]) -> int:
+    p = make_parser("calibrate", "Calibrate a camera from chessboard photos (OpenCV). Writes "
+                    "OpenCV YAML that --camera options and vo.camera.load_camera read.")
+    p.add_argument("images", nargs="+", help="image files and/or folders of images")
+    p.add_argument("--board", default="9x6", help="inner corners per row x per column "
+                   "(default 9x6)")
+    p.add_argument("--square", type=float, default=1.0,
+                   help="square size in your unit, e.g. 0.025 for 25 mm (default 1)")
+    p.add_argument("-o", "--output", default="camera.yaml", help="output OpenCV YAML "
+                   "(default camera.yaml); .json writes intrinsics.json instead")
+    args = p.parse_args(argv)
+    apply_common(args)
+
+    from vo.calibrate import calibrate, parse_board
+    from vo.camera import save_json, save_opencv_yaml
+
+    res = calibrate(args.images, parse_board(args.board), args.square)
+    out = Path(args.output)
+    if out.suffix.lower() == ".json":
+        save_json(res.camera, out, {"rms_reprojection_px": res.rms})
+    else:
+        save_opencv_yaml(res.camera, out, {"rms_reprojection_px": res.rms,
+                                           "views_used": len(res.used)})
+    c = res.camera
+    print(f"boards detected: {len(res.used)} of {len(res.used) + len(res.skipped)}")
+    for f, why in res.skipped.items():
+        print(f"  skipped {f.name}: {why}")
+    print(f"RMS reprojection error: {res.rms:.3f} px")
+    print(f"fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f} size={c.width}x{c.height}")
+    print("distortion: " + " ".join(f"{d:.5f}" for d in c.dist))
+    print(f"wrote {out}")
+    return 0

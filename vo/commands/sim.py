@@ -1,0 +1,91 @@
+"""``kartvo sim``: the synthetic kart world.
+
+``kartvo sim render --track utrack --laps 2 -o DIR`` writes a kart recording with ground truth
+(layout in notes/CONTRACTS.md); ``kartvo sim tracks`` lists the tracks.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+from vo.cliutil import apply_common, make_parser
+from vo.errors import VOError
+
+log = logging.getLogger(__name__)
+
+
+def _render(argv: list[str]) -> int:
+    from vo.sim.nuisances import PRESETS as NZ
+    from vo.sim.rig import PRESETS as RIGS
+    from vo.sim.track import track_names
+
+    p = make_parser("sim render", "Render a synthetic kart recording with ground truth. "
+                    "Re-running into an interrupted folder with the same settings resumes it.")
+    p.add_argument("--track", default="utrack", help=f"track name ({', '.join(track_names())}) "
+                   "or a track JSON file (default utrack)")
+    p.add_argument("--laps", type=float, default=1.0, help="laps to drive (default 1)")
+    p.add_argument("--direction", choices=("ccw", "cw"), default="ccw",
+                   help="ccw = the track file's direction (default), cw = reversed")
+    p.add_argument("--seed", type=int, default=1, help="world and nuisance seed (default 1)")
+    p.add_argument("-o", "--out", required=True, help="recording folder to write")
+    p.add_argument("--profile", choices=("centred", "edge", "zigzag"), default="centred",
+                   help="lateral profile in the ego lane (default centred)")
+    p.add_argument("--preset", choices=tuple(RIGS), default="kart",
+                   help="camera rig: kart (1:8, camera 19 cm) or gokart (60 cm)")
+    p.add_argument("--cameras", default="centre,left,right",
+                   help="comma-separated cameras (default centre,left,right)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.add_argument("--speed", type=float, default=2.0, help="kart speed m/s (default 2.0)")
+    p.add_argument("--nuisances", choices=tuple(NZ), default="default",
+                   help="nuisance preset (default: mild shadows, noise, vibration ...)")
+    p.add_argument("--width", type=int, help="centre image width (all cameras scale with it)")
+    p.add_argument("--height", type=int, help="centre image height")
+    p.add_argument("--frames", type=int, help="stop after this many frames")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a recording with other settings in the folder")
+    args = p.parse_args(argv)
+    apply_common(args)
+    if args.frames is not None and args.frames <= 0:
+        raise VOError(f"--frames must be positive, got {args.frames}")
+    from vo.sim.record import write_recording
+    from vo.sim.scene import make_scene
+
+    t0 = time.perf_counter()
+    scene = make_scene(track=args.track, laps=args.laps, seed=args.seed,
+                       direction=args.direction, profile=args.profile, preset=args.preset,
+                       cameras=args.cameras, fps=args.fps, speed=args.speed,
+                       nuisances=args.nuisances, width=args.width, height=args.height,
+                       max_frames=args.frames)
+    out = write_recording(scene, Path(args.out), overwrite=args.overwrite,
+                          show_progress=not args.quiet)
+    if not args.quiet:
+        print(f"kartvo sim: {len(scene.drive)} frames x {len(scene.rig)} cameras of "
+              f"{scene.track.name} ({scene.drive.path_len:.1f} m lap) in "
+              f"{time.perf_counter() - t0:.1f} s -> {out}")
+    return 0
+
+
+def _tracks(argv: list[str]) -> int:
+    from vo.sim.track import load_track, track_names
+
+    p = make_parser("sim tracks", "List the synthetic tracks.")
+    apply_common(p.parse_args(argv))
+    for name in track_names():
+        t = load_track(name)
+        print(f"{name:10s} {t.length:7.1f} m centre line, {t.lanes} lanes, ego lane {t.ego_lane}: "
+              f"{t.spec.get('description', '')}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    cmds = {"render": _render, "tracks": _tracks}
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: kartvo sim {render,tracks} [options]\n\n"
+              "  render   render a synthetic kart recording with ground truth\n"
+              "  tracks   list the tracks\n")
+        return 0 if argv else 2
+    if argv[0] not in cmds:
+        raise VOError(f"unknown sim command {argv[0]!r} (expected render or tracks)")
+    return cmds[argv[0]](argv[1:])

@@ -1,0 +1,102 @@
+"""Absolute scale from a known camera height: fit the ground plane under the camera.
+
+Per keyframe, the map points it sees below the horizon are fitted with a RANSAC plane whose
+normal is close to the camera's y axis (down); the camera's distance to that plane, in map units,
+against the known height in metres, gives the metric scale there. Scales are smoothed over
+neighbouring keyframes and applied to each frame's motion, so the scale cannot drift.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vo.trajectory import Trajectory
+
+
+def ground_height(Xc: np.ndarray, uv: np.ndarray, size: tuple[int, int], cx: float, cy: float,
+                  max_tilt_deg: float = 25.0, min_points: int = 12, iterations: int = 200,
+                  rel_tol: float = 0.04, roi: tuple[float, float] = (0.25, 0.35),
+                  seed: int = 0) -> float | None:
+    """Distance from the camera to the ground plane, in the units of ``Xc`` (camera frame).
+
+    ``Xc`` N×3 points in the camera frame, ``uv`` their pixels, ``size`` (width, height).
+    Candidates lie in the road region in front of the camera: below the horizon by more than
+    ``roi[0]`` of the rows under it, within ``roi[1]`` of the image width from the centre, and
+    below the camera (``y > 0``). ``None`` if no plane is supported by ``min_points`` points.
+    """
+    Xc = np.asarray(Xc, dtype=np.float64).reshape(-1, 3)
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    w, h = size
+    cand = ((Xc[:, 1] > 0) & (Xc[:, 2] > 0) & (uv[:, 1] > cy + roi[0] * (h - cy))
+            & (np.abs(uv[:, 0] - cx) < roi[1] * w))
+    P = Xc[cand]
+    if len(P) < min_points:
+        return None
+    cos_tilt = np.cos(np.deg2rad(max_tilt_deg))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(P), size=(iterations, 3))
+    a, b, c = P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    good = norm > 1e-12
+    n[good] /= norm[good, None]
+    n[n[:, 1] < 0] *= -1                                   # normal pointing down (+y)
+    d = -np.einsum("ij,ij->i", n, a)                       # plane n·x + d = 0; height = -d
+    good &= (n[:, 1] > cos_tilt) & (-d > 0)
+    if not good.any():
+        return None
+    n, d = n[good], d[good]
+    tol = rel_tol * (-d)                                    # tolerance relative to the height
+    res = np.abs(P @ n.T + d)                               # N×H
+    score = (res < tol).sum(axis=0)
+    best = int(np.argmax(score))
+    inl = res[:, best] < tol[best]
+    if inl.sum() < min_points:
+        return None
+    # least-squares refit on the inliers
+    Q = P[inl]
+    mu = Q.mean(axis=0)
+    _, _, Vt = np.linalg.svd(Q - mu)
+    nn = Vt[2] if Vt[2, 1] > 0 else -Vt[2]
+    if nn[1] < cos_tilt:
+        return None
+    h = float(nn @ mu)
+    return h if h > 0 else None
+
+
+def smooth_scales(kf_frames: np.ndarray, kf_scales: np.ndarray, n_frames: int,
+                  sigma_kf: float = 50.0) -> np.ndarray:
+    """Per-frame scale from noisy keyframe scales (NaN = unknown).
+
+    Outliers (beyond 25 % of the median) are dropped; the rest are averaged in log space with
+    Gaussian weights over the keyframe index (``sigma_kf`` keyframes), which follows slow drift
+    without passing single-keyframe noise into the trajectory. Held between keyframes.
+    """
+    kf_frames = np.asarray(kf_frames)
+    s = np.asarray(kf_scales, dtype=np.float64)
+    ok = np.isfinite(s) & (s > 0)
+    if not ok.any():
+        return np.full(n_frames, np.nan)
+    med = np.median(s[ok])
+    ok &= np.abs(np.log(np.where(ok, s, 1.0) / med)) < np.log(1.25)
+    k = np.arange(len(s))
+    ls = np.log(np.where(ok, s, 1.0))
+    sm = np.empty(len(s))
+    for i in range(len(s)):
+        w = np.exp(-0.5 * ((k - i) / sigma_kf) ** 2) * ok
+        sm[i] = np.exp(np.sum(w * ls) / np.sum(w)) if w.sum() > 0 else med
+    return np.interp(np.arange(n_frames), kf_frames, sm)
+
+
+def apply_frame_scales(traj: Trajectory, scales: np.ndarray) -> Trajectory:
+    """Re-integrate the trajectory with each frame's motion (from the previous frame) scaled."""
+    P = traj.poses
+    out = P.copy()
+    if len(P) == 0:
+        return traj
+    out[0, :3, 3] = P[0, :3, 3] * scales[0]
+    for i in range(1, len(P)):
+        rel = np.linalg.inv(P[i - 1]) @ P[i]
+        rel[:3, 3] *= 0.5 * (scales[i - 1] + scales[i])
+        out[i] = out[i - 1] @ rel
+    return Trajectory(traj.timestamps, out)
