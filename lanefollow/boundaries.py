@@ -30,7 +30,7 @@ from lanefollow.preprocess import Prepared, Preprocessor
 from lanefollow.ridge import MarkingFit, fit_marking
 
 MIN_IMAGE_SIDE = 16
-MAX_FITS = 6  # marking fits tried per side before giving up
+MAX_FITS = 8  # marking fits tried per side before giving up
 
 
 @dataclass(frozen=True)
@@ -156,39 +156,47 @@ class LaneDetector:
         if len(cands) == 0:
             return SideResult(None, "vanishing-point prior removed all")
         ang = np.degrees(np.abs(cands.angle))
-        cands = cands.take(refine(ang, cfg.angle_narrow, cfg.angle_max, cfg.refine_steps))
-        if len(cands) == 0:
-            return SideResult(None, "slope thresholds removed all")
-        inward = inwardness(cands, width, side)
-        keep = refine(inward, cfg.intercept_narrow, cfg.intercept_max, cfg.refine_steps)
-        cands = cands.take(keep)
-        if len(cands) == 0:
-            return SideResult(None, "intercept thresholds removed all")
         inward = inwardness(cands, width, side)
         order = np.argsort(-cands.weight, kind="stable")
-        if cfg.cluster_inner and len(cands) > 1:
-            inner = inward >= inward.mean() - 1e-9
-            order = np.concatenate([order[inner[order]], order[~inner[order]]])
-        tried = 0
-        used = np.zeros(len(cands), bool)
-        for i in order:
-            if used[i]:
-                continue
-            near = self._near(cands, int(i), width, prep.marks.shape[0])
-            used |= near
-            w = cands.weight[near]
-            angle = float(np.average(cands.angle[near], weights=w))
-            x_ref = float(np.average(cands.x_ref[near], weights=w))
-            fit = fit_marking(prep, angle, x_ref, cands.y_ref, cfg)
-            if fit is not None and not self._plausible(fit.segment, width, height, name):
-                fit = None
-            if fit is not None:
-                return SideResult(fit, f"{int(near.sum())} lines merged, marking fit on "
-                                       f"{fit.support} profiles")
-            tried += 1
-            if tried >= MAX_FITS:
-                break
-        return SideResult(None, "no marking along the candidate lines")
+        tried = np.zeros(len(cands), bool)
+        fits = 0
+        steps = cfg.refine_steps
+        # iterative threshold refinement: slope band first, then the intercept band, each from
+        # narrow to the widest in `steps` steps; a band is widened only when no line in it
+        # carries a marking
+        for k in range(steps + 1):
+            lo, hi = _band(cfg.angle_narrow, cfg.angle_max, k, steps)
+            in_angle = (ang >= lo) & (ang <= hi)
+            for j in range(steps + 1):
+                ilo, ihi = _band(cfg.intercept_narrow, cfg.intercept_max, j, steps)
+                sel = in_angle & (inward >= ilo) & (inward <= ihi) & ~tried
+                if not sel.any():
+                    continue
+                idx = order[sel[order]]
+                if cfg.cluster_inner and idx.size > 1:
+                    inner = inward[idx] >= inward[idx].mean() - 1e-9
+                    idx = np.concatenate([idx[inner], idx[~inner]])
+                for i in idx:
+                    if tried[i]:
+                        continue
+                    near = self._near(cands, int(i), width, prep.marks.shape[0]) & sel
+                    tried |= near
+                    w = cands.weight[near]
+                    angle = float(np.average(cands.angle[near], weights=w))
+                    x_ref = float(np.average(cands.x_ref[near], weights=w))
+                    fit = fit_marking(prep, angle, x_ref, cands.y_ref, cfg)
+                    if fit is not None and not self._plausible(fit.segment, width, height, name):
+                        fit = None
+                    if fit is not None:
+                        return SideResult(fit, f"{int(near.sum())} lines merged (slope band "
+                                               f"{k}, intercept band {j}), marking fit on "
+                                               f"{fit.support} profiles")
+                    fits += 1
+                    if fits >= MAX_FITS:
+                        return SideResult(None, f"no marking along {fits} candidate lines")
+        if fits == 0:
+            return SideResult(None, "slope/intercept thresholds removed all")
+        return SideResult(None, f"no marking along {fits} candidate lines")
 
     def _plausible(self, seg: Segment, width: int, height: int, name: str) -> bool:
         """The fitted segment still passes the slope-sign, angle and vanishing-point tests."""

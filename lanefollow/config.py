@@ -41,6 +41,9 @@ class LaneConfig:
     clahe_tile: int = 8
     blur_ksize: int = 5
     dilate_ksize: int = 3
+    normalize_pct: float = 99.0         # stretch this percentile of the ROI to 255 before Canny
+    #                                     (0 = off): fixed Canny thresholds then hold from dull,
+    #                                     blurred or shaded frames to bright ones
     tophat: float = 0.03                # white top-hat kernel, fraction of the width (0 = off):
     #                                     keeps bright bands narrower than it (paint), drops
     #                                     surface texture and shading before Canny
@@ -65,7 +68,7 @@ class LaneConfig:
     # up (a left boundary). Lines within `vertical_band_deg` of vertical are sided by position.
     vertical_band_deg: float = 4.0
     side_fraction: float = 1.0 / 3.0    # seed: >= 1/3 of a boundary lies in its own half
-    angle_narrow: tuple[float, float] = (55.0, 78.0)   # |angle| band tried first
+    angle_narrow: tuple[float, float] = (50.0, 79.0)   # |angle| band tried first
     angle_max: tuple[float, float] = (20.0, 82.0)      # ... widened step by step up to this
     # Intercept: x where the line meets the bottom ROI row, as a fraction of the width,
     # mirrored for the right side (0 = own image border, 0.5 = centre).
@@ -80,6 +83,8 @@ class LaneConfig:
 
     # --- sub-pixel fit of the marking centre -------------------------------------------------
     ridge_halfwidth: float = 0.035      # half-width of the perpendicular profile, x width
+    ridge_per_row: float = 0.0          # > 0: half-width = this x rows below the horizon,
+    ridge_halfwidth_max: float = 0.035  # clipped to [ridge_halfwidth, this] x width
     ridge_min_contrast: float = 12.0    # marking minus background (channel units)
     ridge_min_support: float = 0.08     # valid samples along the line, fraction of ROI height
     ridge_max_width: float = 0.6        # marking width at most this fraction of the window

@@ -16,9 +16,9 @@ def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
     """An 8-bit image in which lane markings are bright.
 
     ``grey``: luminance. ``white``: the smallest of B, G, R, high only for white/grey paint, so
-    a coloured surface (red tartan, green grass) drops out. ``red_minus_blue``: R - B, bright for orange/red tape on a white or grey
-    floor. ``white_yellow``: the larger of luminance and 2((R+G)/2 - B), so yellow paint, which is
-    dark in grey on light asphalt, stands out like white paint.
+    a coloured surface (red tartan, green grass) drops out. ``red_minus_blue``: R - B, bright
+    for orange/red tape on a white or grey floor. ``white_yellow``: the larger of luminance and
+    2((R+G)/2 - B), so yellow paint (dark in grey on light asphalt) stands out like white.
     """
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
@@ -56,6 +56,20 @@ class Prepared:
     x0: int
     scale: float
     image_size: tuple[int, int]  # (width, height) of the full image
+
+
+def stretch(img: np.ndarray, pct: float) -> np.ndarray:
+    """Scale so that the ``pct`` percentile maps to 255 (from a subsample; never amplifies more
+    than 8x, so a frame of pure noise is not blown up into edges)."""
+    sub = img[::3, ::3].ravel()
+    if sub.size == 0:
+        return img
+    k = min(sub.size - 1, int(pct / 100.0 * (sub.size - 1)))
+    hi = float(np.partition(sub, k)[k])
+    gain = min(8.0, 255.0 / max(hi, 1.0))
+    if abs(gain - 1.0) < 0.05:
+        return img
+    return cv2.convertScaleAbs(img, alpha=gain)
 
 
 def roi_rows(height: int, cfg: LaneConfig) -> tuple[int, int]:
@@ -131,6 +145,8 @@ class Preprocessor:
         small = chan
         if scale != 1.0:
             small = cv2.resize(chan, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        if self.cfg.normalize_pct > 0:
+            small = stretch(small, self.cfg.normalize_pct)
         if self.kernel is not None:
             small = cv2.dilate(small, self.kernel)
         edges = cv2.Canny(small, self.cfg.canny_low, self.cfg.canny_high)

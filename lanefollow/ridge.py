@@ -11,6 +11,7 @@ robust straight line through those centres, trimmed from the far end until it is
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -31,9 +32,10 @@ class MarkingFit:
 
 def _profiles(prep: Prepared, p0: np.ndarray, d: np.ndarray, n: np.ndarray, ts: np.ndarray,
               offs: np.ndarray, excluded: list[tuple[float, float, float, float]]) -> np.ndarray:
+    """``offs`` is (T, O): the offsets of each profile (they may widen towards the kart)."""
     """Channel values at p0 + t d + o n (rows: t, columns: o); NaN outside the ROI."""
-    xs = p0[0] + ts[:, None] * d[0] + offs[None, :] * n[0]
-    ys = p0[1] + ts[:, None] * d[1] + offs[None, :] * n[1]
+    xs = p0[0] + ts[:, None] * d[0] + offs * n[0]
+    ys = p0[1] + ts[:, None] * d[1] + offs * n[1]
     mx = (xs - prep.x0).astype(np.float32)
     my = (ys - prep.y0).astype(np.float32)
     h, w = prep.marks.shape
@@ -105,11 +107,11 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
         xl = jl_c + (half - a0) / (a1 - a0)
         b0, b1 = prof[rows, jr_c - 1], prof[rows, jr_c]
         xr = jr_c - 1 + (b0 - half) / (b0 - b1)
-    step = offs[1] - offs[0]
+    step = offs[:, 1] - offs[:, 0]
     with np.errstate(all="ignore"):
-        centre = offs[0] + 0.5 * (xl + xr) * step
+        centre = offs[:, 0] + 0.5 * (xl + xr) * step
         width = (xr - xl) * step
-    span = offs[-1] - offs[0]
+    span = offs[:, -1] - offs[:, 0]
     ok &= np.isfinite(centre) & (width > 0) & (width <= cfg.ridge_max_width * span)
     return centre, ok, contrast
 
@@ -166,9 +168,100 @@ def _straight_range(t: np.ndarray, c: np.ndarray, tol: float, min_span: float) -
     return t <= t_hi
 
 
+def _inside(p: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
+    return (p[:, 0] >= box[0]) & (p[:, 0] <= box[2]) & (p[:, 1] >= box[1]) & (p[:, 1] <= box[3])
+
+
+def _pca(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, unit direction pointing up the image (dy < 0), and its normal."""
+    m = p.mean(axis=0)
+    q = p - m
+    cov = q.T @ q
+    w, v = np.linalg.eigh(cov)
+    u = v[:, int(np.argmax(w))]
+    if u[1] > 0:
+        u = -u
+    return m, u, np.array([-u[1], u[0]])
+
+
+CHUNK_PX = 24
+MAX_CHUNKS = 30
+
+
+def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], np.ndarray],
+                 excluded: list[tuple[float, float, float, float]], cfg: LaneConfig,
+                 box: tuple[float, float, float, float]) -> np.ndarray:
+    """Follow the marking from its lowest measured centre towards the kart in short chunks,
+    each along the local tangent, so the near part of a bend is found even when the Hough line
+    was the tangent of its far part. ``pts`` is bottom first; so is the result."""
+    cur = pts
+    step = np.arange(1.0, CHUNK_PX + 1.0)
+    for _ in range(MAX_CHUNKS):
+        arc = np.hypot(*(cur - cur[0]).T)
+        base = cur[arc <= max(30.0, 2 * CHUNK_PX)]
+        if len(base) < 6:
+            base = cur[:6]
+        if len(base) < 3:
+            break
+        _, u, nrm = _pca(base)
+        pb = cur[0]
+        pos = pb[None, :] - step[:, None] * u[None, :]
+        inside = _inside(pos, box)
+        if not inside.any():
+            break
+        ts = -step[inside]
+        o2 = offs(pb[1] + ts * u[1])
+        prof = _profiles(prep, pb, u, nrm, ts, o2, excluded)
+        centre, ok, _ = _centres(prof, o2, cfg)
+        ok &= np.abs(np.nan_to_num(centre, nan=1e9)) <= 0.5 * o2[:, -1]
+        if ok.sum() < 0.3 * len(ts):
+            break
+        new = pb[None, :] + ts[ok, None] * u[None, :] + centre[ok, None] * nrm[None, :]
+        cur = np.vstack([new[::-1], cur])
+        if not inside.all():
+            break
+    return cur
+
+
+def _near_straight(pts: np.ndarray, tol: float, min_len: float,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The near part (from ``pts[0]``) that a straight line fits within ``tol`` px: (inlier
+    points, line point, direction up, normal) or None. Same bend rule as :func:`_straight_range`
+    but in the frame of the part kept, recomputed each round."""
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    s_hi = float(arc[-1])
+    for _ in range(8):
+        sel = arc <= s_hi
+        if sel.sum() < 6 or s_hi < min_len:
+            return None
+        m, u, nrm = _pca(pts[sel])
+        q0 = pts[sel] - m
+        t, c = q0 @ u, q0 @ nrm
+        span = float(t.max() - t.min())
+        q = abs(float(_polyfit(t, c, 2)[2]))
+        allowed = math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
+        if span <= allowed * 1.02:
+            break
+        s_hi = max(min(allowed, 0.9 * span), 0.5 * span)
+    p = pts[arc <= s_hi]
+    m, u, nrm = _pca(p)
+    q0 = p - m
+    coef, inl = _robust_line(q0 @ u, q0 @ nrm)
+    a, b = coef
+    # rotate the frame onto the fitted line
+    d = u + b * nrm
+    d /= np.hypot(*d)
+    origin = m + a * nrm
+    return p[inl], origin, d, np.array([-d[1], d[0]])
+
+
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
                 passes: int = 2) -> MarkingFit | None:
-    """The marking centre line near the coarse line, or None when no marking supports it."""
+    """The marking centre line near the coarse line, or None when no marking supports it.
+
+    Pass 1 measures centres along the coarse line, follows the marking down to its near end
+    and keeps the near part that is straight; pass 2 measures again along that line (profiles
+    perpendicular to it, so the centres are unbiased) when it moved."""
     w_img, h_img = prep.image_size
     roi_h = prep.marks.shape[0]
     box = (float(prep.x0), float(prep.y0), float(prep.x0 + prep.marks.shape[1] - 1),
@@ -176,13 +269,23 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
     excluded = [(fx0 * w_img, fy0 * h_img, fx1 * w_img, fy1 * h_img)
                 for fx0, fy0, fx1, fy1 in cfg.exclude]
     hw = max(3.0, cfg.ridge_halfwidth * w_img)
-    ostep = 0.5 if hw <= 12 else 1.0
-    offs = np.arange(-hw, hw + 1e-9, ostep)
+    hw_max = max(hw, cfg.ridge_halfwidth_max * w_img)
+    y_h = cfg.horizon * (h_img - 1)
+    n_off = int(min(161, max(25, 2 * round(2 * hw_max) + 1)))
+    unit = np.linspace(-1.0, 1.0, n_off)
+
+    def offs(y: np.ndarray) -> np.ndarray:
+        """Profile offsets at image rows ``y``: a marking's width grows in proportion to the
+        distance below the horizon (flat ground), so does the window."""
+        h = np.full(np.shape(y), hw) if cfg.ridge_per_row <= 0 else np.clip(
+            cfg.ridge_per_row * (np.asarray(y) - y_h), hw, hw_max)
+        return h[:, None] * unit[None, :]
+
     min_support = max(5, int(cfg.ridge_min_support * roi_h))
     min_len = max(4.0, cfg.min_length * roi_h)
     fit: MarkingFit | None = None
-    for _ in range(passes):
-        seg = clip_line(angle, x_ref, y_ref, box)
+    seg = clip_line(angle, x_ref, y_ref, box)
+    for k in range(passes):
         if seg is None:
             return fit
         p0 = np.array(seg[:2])
@@ -193,35 +296,46 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         d = (p1 - p0) / length
         n = np.array([-d[1], d[0]])
         ts = np.arange(0.0, length, 1.0)
-        prof = _profiles(prep, p0, d, n, ts, offs, excluded)
-        centre, ok, contrast = _centres(prof, offs, cfg)
+        o2 = offs(p0[1] + ts * d[1])
+        prof = _profiles(prep, p0, d, n, ts, o2, excluded)
+        centre, ok, contrast = _centres(prof, o2, cfg)
         ok = _runs(ok, 3)
         if ok.sum() < min_support:
             return fit
         t, c = ts[ok], centre[ok]
-        coef, inl = _robust_line(t, c)
+        _, inl = _robust_line(t, c)
         t, c = t[inl], c[inl]
         if t.size < min_support:
             return fit
-        keep = _straight_range(t, c, cfg.straight_tol_px, min_len)
-        t, c = t[keep], c[keep]
-        if t.size < min_support or t.max() - t.min() < min_len:
+        pts = p0[None, :] + t[:, None] * d[None, :] + c[:, None] * n[None, :]
+        if k == 0:
+            pts = _extend_near(prep, pts, offs, excluded, cfg, box)
+        near = _near_straight(pts, cfg.straight_tol_px, min_len)
+        if near is None:
             return fit
-        coef, inl = _robust_line(t, c)
-        t, c = t[inl], c[inl]
-        a, b = coef
-        pb = p0 + t.min() * d + (a + b * t.min()) * n
-        pt = p0 + t.max() * d + (a + b * t.max()) * n
-        rms = float(np.sqrt(np.mean((c - (a + b * t)) ** 2)))
+        p, origin, dl, nl = near
+        if len(p) < min_support:
+            return fit
+        q = p - origin
+        tt, cc = q @ dl, q @ nl
+        if tt.max() - tt.min() < min_len:
+            return fit
+        rms = float(np.sqrt(np.mean(cc ** 2)))
         if rms > cfg.ridge_max_rms:
             return fit
-        contrast_med = float(np.median(contrast[ok]))
+        pb = origin + tt.min() * dl
+        pt = origin + tt.max() * dl
+        if pb[1] < pt[1]:
+            pb, pt = pt, pb
         fit = MarkingFit((float(pb[0]), float(pb[1]), float(pt[0]), float(pt[1])),
-                         int(t.size), rms, contrast_med)
-        # next pass samples along the refined line, over the whole ROI again (not needed when
-        # the coarse line was already on the marking centre)
-        if max(abs(a), abs(a + b * length)) < 0.5:
+                         int(len(p)), rms, float(np.median(contrast[ok])))
+        # pass 2 measures along the fitted line, a little beyond its ends
+        ext = 0.1 * (tt.max() - tt.min()) + 2.0
+        a0, a1 = origin + (tt.min() - ext) * dl, origin + (tt.max() + ext) * dl
+        lo, hi = (a0, a1) if a0[1] >= a1[1] else (a1, a0)
+        if float(np.hypot(*(lo - p0))) < 0.5 and float(np.hypot(*(hi - p1))) < 0.5:
             break
-        angle = math.atan2(pt[0] - pb[0], pb[1] - pt[1])
-        x_ref = float(pb[0] - (y_ref - pb[1]) * math.tan(angle))
+        new_angle = math.atan2(hi[0] - lo[0], lo[1] - hi[1])
+        seg = clip_line(new_angle, float(lo[0] - (y_ref - lo[1]) * math.tan(new_angle)), y_ref,
+                        (box[0], max(box[1], float(hi[1])), box[2], min(box[3], float(lo[1]))))
     return fit

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vo.threads import one_blas_thread
+
 
 @dataclass(frozen=True)
 class BAProblem:
@@ -41,6 +43,21 @@ def _skew(v: np.ndarray) -> np.ndarray:
                      np.stack((-v[:, 1], v[:, 0], z), 1)), 1)
 
 
+def _tmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``a[n].T @ b[n]``."""
+    return a.transpose(0, 2, 1) @ b
+
+
+def _accum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sum ``values`` (N×...) into ``n`` bins by ``index`` (faster than ``np.add.at``)."""
+    shape = values.shape[1:]
+    flat = values.reshape(len(values), -1)
+    out = np.empty((n, flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.bincount(index, weights=flat[:, c], minlength=n)
+    return out.reshape((n, *shape))
+
+
 def _se3_exp(d: np.ndarray) -> np.ndarray:
     R, _ = cv2.Rodrigues(d[:3].reshape(3, 1))
     T = np.eye(4)
@@ -52,7 +69,7 @@ def _se3_exp(d: np.ndarray) -> np.ndarray:
 def _residuals(poses, points, prob: BAProblem, fx, fy, cx, cy):
     R = poses[prob.cam, :3, :3]
     t = poses[prob.cam, :3, 3]
-    Xc = np.einsum("nij,nj->ni", R, points[prob.pt]) + t
+    Xc = (R @ points[prob.pt][:, :, None])[:, :, 0] + t
     z = np.where(np.abs(Xc[:, 2]) < 1e-9, 1e-9, Xc[:, 2])
     u = np.column_stack((fx * Xc[:, 0] / z + cx, fy * Xc[:, 1] / z + cy))
     return u - prob.uv, Xc, z, R
@@ -69,6 +86,12 @@ def _cost(r: np.ndarray, huber: float) -> float:
 
 def bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int = 6,
                   huber_px: float = 1.5) -> BAResult:
+    with one_blas_thread():
+        return _bundle_adjust(prob, K, iterations, huber_px)
+
+
+def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
+                   huber_px: float) -> BAResult:
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     poses = prob.poses.copy()
     points = prob.points.copy()
@@ -93,20 +116,15 @@ def bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int = 6,
         Jx = Jp @ R                                         # wrt point, O×2×3
         Jc = np.concatenate((Jp @ -_skew(Xc), Jp), axis=2)  # wrt (w, v), O×2×6
         wJx = Jx * w[:, None, None]
-        V = np.zeros((P, 3, 3))
-        np.add.at(V, prob.pt, np.einsum("nki,nkj->nij", wJx, Jx))
-        gx = np.zeros((P, 3))
-        np.add.at(gx, prob.pt, -np.einsum("nki,nk->ni", wJx, r))
-        U = np.zeros((nv, 6, 6))
-        gc = np.zeros((nv, 6))
-        A = np.zeros((P, nv, 6, 3))
+        V = _accum(prob.pt, _tmul(wJx, Jx), P)                       # P×3×3
+        gx = _accum(prob.pt, -(wJx.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0], P)
         o = vidx[prob.cam] >= 0
         ci = vidx[prob.cam[o]]
         wJc = Jc[o] * w[o, None, None]
-        np.add.at(U, ci, np.einsum("nki,nkj->nij", wJc, Jc[o]))
-        np.add.at(gc, ci, -np.einsum("nki,nk->ni", wJc, r[o]))
-        np.add.at(A, (prob.pt[o], ci), np.einsum("nki,nkj->nij", wJc, Jx[o]))
-        A = A.reshape(P, nv * 6, 3)
+        U = _accum(ci, _tmul(wJc, Jc[o]), nv)                        # nv×6×6
+        gc = _accum(ci, -(wJc.transpose(0, 2, 1) @ r[o][:, :, None])[:, :, 0], nv)
+        A = _accum(prob.pt[o] * nv + ci, _tmul(wJc, Jx[o]), P * nv)  # (P·nv)×6×3
+        A = A.reshape(P, nv, 6, 3).reshape(P, nv * 6, 3)
         improved = False
         for _ in range(5):
             Vd = V + lam * (np.einsum("nii->ni", V)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
@@ -116,14 +134,16 @@ def bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int = 6,
             for k in range(nv):
                 S[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Ud[k]
             AV = A @ Vinv                                   # P×6nv×3
-            S -= np.einsum("pik,pjk->ij", AV, A)
-            b = gc.reshape(-1) - np.einsum("pik,pk->i", AV, gx)
+            m6 = nv * 6
+            S -= AV.transpose(1, 0, 2).reshape(m6, -1) @ A.transpose(1, 0, 2).reshape(m6, -1).T
+            b = gc.reshape(-1) - (AV @ gx[:, :, None]).sum(axis=0)[:, 0]
             try:
                 dc = np.linalg.solve(S, b) if nv else np.zeros(0)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            dx = np.einsum("pij,pj->pi", Vinv, gx - np.einsum("pik,i->pk", A, dc))
+            rhs = gx - (A.transpose(0, 2, 1) @ dc)                     # P×3
+            dx = (Vinv @ rhs[:, :, None])[:, :, 0]
             new_poses = poses.copy()
             for k, c in enumerate(var):
                 new_poses[c] = _se3_exp(dc[6 * k:6 * k + 6]) @ poses[c]

@@ -106,8 +106,12 @@ class FeatureExtractor:
         if kind == "orb":
             self._det = cv2.ORB_create(nfeatures=pool, scaleFactor=1.2, nlevels=orb_levels,
                                        fastThreshold=fast_threshold)
+            # KLT seeds: corners of the full-size image only (coarse-level corners are poorly
+            # localised at full size, and LK needs no scale invariance)
+            self._seed = cv2.ORB_create(nfeatures=pool, nlevels=1, fastThreshold=fast_threshold)
         else:
             self._det = cv2.SIFT_create(nfeatures=pool)
+            self._seed = self._det
 
     @property
     def binary(self) -> bool:
@@ -131,7 +135,7 @@ class FeatureExtractor:
         if mask is not None:
             m = mask if self.scale == 1.0 else cv2.resize(
                 mask, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
-        kps = self._det.detect(g, m)
+        kps = self._seed.detect(g, m)
         kps, xy, resp = self._spread(kps, g.shape, self.n if n is None else n)
         return Features(xy, None, resp)
 

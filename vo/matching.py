@@ -41,6 +41,34 @@ def ratio_test(d1: np.ndarray, d2: np.ndarray, ratio: float) -> np.ndarray:
     return np.asarray(d1) < ratio * np.asarray(d2)
 
 
+def _l2_two_nearest(a: np.ndarray, b: np.ndarray, reverse: bool = False):
+    """For each row of ``a``: nearest and second-nearest row of ``b`` (L2), and, with
+    ``reverse``, the nearest row of ``a`` for each row of ``b``.
+
+    ``|a|^2`` is constant along a row, so the search runs on ``|b|^2 - 2 a.b`` and square
+    roots are taken only of the chosen entries.
+    """
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    b = np.ascontiguousarray(b, dtype=np.float32)
+    aa = (a * a).sum(axis=1)
+    bb = (b * b).sum(axis=1)
+    G = a @ b.T
+    best_q = None
+    if reverse:
+        best_q = np.argmin(aa[:, None] - 2.0 * G, axis=0).astype(np.int64)
+    G *= -2.0
+    G += bb[None, :]
+    rows = np.arange(len(a))
+    i1 = np.argmin(G, axis=1)
+    g1 = G[rows, i1].copy()
+    G[rows, i1] = np.inf
+    i2 = np.argmin(G, axis=1)
+    g2 = G[rows, i2]
+    d1 = np.sqrt(np.maximum(g1 + aa, 0.0)).astype(np.float64)
+    d2 = np.sqrt(np.maximum(g2 + aa, 0.0)).astype(np.float64)
+    return rows.astype(np.int64), i1.astype(np.int64), d1, d2, best_q
+
+
 class DescriptorMatcher:
     """``method``: bf | flann; ``binary``: Hamming/LSH instead of L2/KD-tree."""
 
@@ -70,28 +98,34 @@ class DescriptorMatcher:
         if self.method == "flann" and not self.binary:
             query = np.ascontiguousarray(query, dtype=np.float32)
             train = np.ascontiguousarray(train, dtype=np.float32)
-        knn = self._m.knnMatch(query, train, k=2)
-        q, t, d1, d2 = [], [], [], []
-        for pair in knn:
-            if len(pair) == 0:
-                continue
-            q.append(pair[0].queryIdx)
-            t.append(pair[0].trainIdx)
-            d1.append(pair[0].distance)
-            d2.append(pair[1].distance if len(pair) > 1 else np.inf)
-        if not q:
-            return MatchResult.empty()
-        q_a, t_a = np.array(q, dtype=np.int64), np.array(t, dtype=np.int64)
-        d1_a, d2_a = np.array(d1, dtype=np.float64), np.array(d2, dtype=np.float64)
+        best_q = None
+        if self.method == "bf" and not self.binary:
+            # exhaustive L2 as one matrix product (same matches as cv2.BFMatcher, faster here)
+            q_a, t_a, d1_a, d2_a, best_q = _l2_two_nearest(query, train, self.mutual)
+        else:
+            knn = self._m.knnMatch(query, train, k=2)
+            q, t, d1, d2 = [], [], [], []
+            for pair in knn:
+                if len(pair) == 0:
+                    continue
+                q.append(pair[0].queryIdx)
+                t.append(pair[0].trainIdx)
+                d1.append(pair[0].distance)
+                d2.append(pair[1].distance if len(pair) > 1 else np.inf)
+            if not q:
+                return MatchResult.empty()
+            q_a, t_a = np.array(q, dtype=np.int64), np.array(t, dtype=np.int64)
+            d1_a, d2_a = np.array(d1, dtype=np.float64), np.array(d2, dtype=np.float64)
         n_cand = len(q_a)
         keep = ratio_test(d1_a, d2_a, self.ratio)
         n_ratio = int(keep.sum())
         q_a, t_a, d1_a = q_a[keep], t_a[keep], d1_a[keep]
         if self.mutual and len(q_a):
-            back = self._m.match(train, query)
-            best_q = np.full(len(train), -1, dtype=np.int64)
-            for m in back:
-                best_q[m.queryIdx] = m.trainIdx
+            if best_q is None:
+                back = self._m.match(train, query)
+                best_q = np.full(len(train), -1, dtype=np.int64)
+                for m in back:
+                    best_q[m.queryIdx] = m.trainIdx
             ok = best_q[t_a] == q_a
             q_a, t_a, d1_a = q_a[ok], t_a[ok], d1_a[ok]
         # one query per train descriptor: keep the closest where several chose the same one

@@ -39,6 +39,7 @@ from vo.pose import (
     solve_pnp,
     triangulate,
 )
+from vo.threads import one_blas_thread
 from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
 from vo.vomap import FrameRecord, Keyframe, MapPoints
@@ -120,7 +121,8 @@ class MonocularVO:
     # ---- public ---------------------------------------------------------------------------
     def process(self, image: np.ndarray, timestamp: float) -> FrameRecord:
         t0 = time.perf_counter()
-        rec = self._process(image, float(timestamp))
+        with one_blas_thread():
+            rec = self._process(image, float(timestamp))
         self.records.append(rec)
         st = self.stats
         st.frames += 1

@@ -10,7 +10,7 @@ import string
 import cv2
 import numpy as np
 
-from vo.sim.textures import colour, value_noise
+from vo.sim.textures import colour, speckle, value_noise
 
 SKY = np.array([236, 212, 182], np.float32)  # BGR pale blue
 KINDS = ("building", "fence", "hedge", "stand", "billboards", "container")
@@ -35,6 +35,7 @@ def _trees(img: np.ndarray, top_z: float, zmax: float, res: float,
     rows = np.arange(h)[:, None]
     mask = rows >= ((zmax - top) / res)[None, :]
     leaf = value_noise((h, w), max(2.0, 0.25 / res), rng, 3)
+    leaf = 0.6 * leaf + 0.5 * speckle((h, w), 0.02, 1.5, rng) + 0.3 * speckle((h, w), 0.01, 3, rng)
     g = colour(rng, (45, 105, 60), 15)
     tex = g[None, None, :] * (0.75 + 0.45 * leaf[..., None])
     img[mask] = tex[mask]
@@ -100,7 +101,8 @@ def facade(kind: str, cols: int, rows: int, res: float, zmax: float,
         rough = value_noise((1, cols), max(3.0, 0.6 / res), rng, 3)[0]
         ht = top + 0.25 * rough
         mask = np.arange(rows)[:, None] >= ((zmax - ht) / res)[None, :]
-        leaf = value_noise((rows, cols), max(2.0, 0.06 / res), rng, 3)
+        leaf = (0.6 * value_noise((rows, cols), max(2.0, 0.06 / res), rng, 3)
+                + 0.6 * speckle((rows, cols), 0.03, 1.5, rng))
         g = colour(rng, (40, 120, 50), 15)
         tex = g * (0.65 + 0.5 * (leaf[..., None] + 1) / 2)
         img[mask] = tex[mask]
@@ -159,6 +161,10 @@ def facade(kind: str, cols: int, rows: int, res: float, zmax: float,
             img[a:b] = (30, 40, 210) if int(z / 0.6) % 2 else (240, 240, 240)
     else:
         raise ValueError(kind)
+    # dirt, stains and grit on every surface: sharp blobs a feature detector can localise
+    dirt = speckle((rows, cols), 0.004, 2.0, rng)[..., None]
+    obj = np.any(img != SKY, axis=2)[..., None]
+    img = np.where(obj, img * (1.0 + 0.18 * dirt), img)
     # ambient occlusion at the base
     ao = max(2, int(round(0.25 / res)))
     img[rows - ao:] *= np.linspace(1.0, 0.6, ao, dtype=np.float32)[:, None, None]

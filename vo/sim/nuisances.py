@@ -94,25 +94,32 @@ def vibration(n_frames: int, fps: float, speed: float, seed: int, amplitude: flo
 # ---- per-frame image effects ------------------------------------------------------------------
 
 class FrameEffects:
-    """Applies glare, exposure, motion blur and noise to a rendered frame (in place where able)."""
+    """Applies glare, exposure, motion blur and noise to a rendered frame (8-bit OpenCV ops)."""
+
+    PAD = 16  # noise bank margin: each frame takes a seeded random crop
 
     def __init__(self, n: Nuisances, seed: int, width: int, height: int, cam_index: int) -> None:
         self.n = n
         self.seed = seed
         self.cam_index = cam_index
+        self.w, self.h = width, height
         rng = np.random.default_rng([seed, 9100, cam_index])
-        self._noise = []
+        self._noise = None
         if n.noise > 0:
-            for _ in range(4):
-                g = rng.normal(0.0, n.noise, (height, width, 3))
-                self._noise.append((np.clip(g, 0, 255).astype(np.uint8),
-                                    np.clip(-g, 0, 255).astype(np.uint8)))
-        # slow exposure drift: smooth random walk sampled per frame on demand
+            g = rng.normal(0.0, n.noise, (height + self.PAD, width + self.PAD, 3))
+            self._noise = (np.clip(g, 0, 255).astype(np.uint8),
+                           np.clip(-g, 0, 255).astype(np.uint8))
+        # slow exposure drift: a few seeded sinusoids of the frame time
         self._exp_f = rng.uniform(0.02, 0.08, 3)
         self._exp_p = rng.uniform(0, 2 * np.pi, 3)
-        yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
-        self._yy, self._xx = yy, xx
         self._lut = np.arange(256, dtype=np.float32)
+        self._sprite = None
+        if n.glare > 0:  # a veiling-glare blob, 3x the image, centred; cropped at the sun
+            sig = 0.35 * max(width, height)
+            yy, xx = np.mgrid[0:3 * height, 0:3 * width].astype(np.float32)
+            d2 = ((xx - 1.5 * width) ** 2 + (yy - 1.5 * height) ** 2) / (2 * sig * sig)
+            blob = np.clip(255.0 * np.exp(-d2), 0, 255).astype(np.uint8)
+            self._sprite = cv2.merge([blob, blob, blob])
 
     def apply(self, img: np.ndarray, frame: int, sun_px: tuple[float, float, float] | None,
               blur_px: float) -> np.ndarray:
@@ -125,21 +132,21 @@ class FrameEffects:
         if n.exposure > 0:
             t = frame / 30.0
             gain += n.exposure * float(np.mean(np.sin(2 * np.pi * self._exp_f * t + self._exp_p)))
-        if n.glare > 0 and sun_px is not None:
+        if self._sprite is not None and sun_px is not None and (w, h) == (self.w, self.h):
             u, v, cosang = sun_px  # sun position in pixels (may be outside) and facing cosine
             if cosang > 0.3:
                 strength = n.glare * (cosang - 0.3) / 0.7
                 gain *= 1.0 - 0.25 * strength  # auto-exposure darkens when facing the sun
-                sig = 0.35 * max(w, h)
-                d2 = ((self._xx - u) ** 2 + (self._yy - v) ** 2) / (2 * sig * sig)
-                veil = (strength * 140.0 * np.exp(-d2)).astype(np.float32)
-                img = cv2.add(img.astype(np.float32), cv2.merge([veil, veil, veil]))
-                img = np.clip(img, 0, 255).astype(np.uint8)
+                x0 = int(np.clip(round(1.5 * w - u), 0, 2 * w))
+                y0 = int(np.clip(round(1.5 * h - v), 0, 2 * h))
+                crop = self._sprite[y0:y0 + h, x0:x0 + w]
+                img = cv2.addWeighted(img, 1.0, crop, 0.55 * strength, 0.0)
         if abs(gain - 1.0) > 1e-4:
             lut = np.clip(self._lut * gain, 0, 255).astype(np.uint8)
             img = cv2.LUT(img, lut)
-        if self._noise:
-            pos, neg = self._noise[(frame * 7 + self.cam_index) % len(self._noise)]
-            if pos.shape == img.shape:
-                img = cv2.subtract(cv2.add(img, pos), neg)
+        if self._noise is not None and (w, h) == (self.w, self.h):
+            r = np.random.default_rng([self.seed, 9200, self.cam_index, frame])
+            oy, ox = (int(v) for v in r.integers(0, self.PAD, 2))
+            pos, neg = self._noise
+            img = cv2.subtract(cv2.add(img, pos[oy:oy + h, ox:ox + w]), neg[oy:oy + h, ox:ox + w])
         return img

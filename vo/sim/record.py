@@ -30,7 +30,12 @@ FORMAT = "kartvo-recording/1"
 DEMO_FPS = 10.0
 DEMO_SPEED = 4.0
 QUICK_FRAMES = 40
-PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+# fast PNG: Huffman-only deflate with the SUB filter is ~3x faster than zlib level 1 with
+# adaptive filters on these noisy textured frames, and smaller
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+              cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+    PNG_PARAMS += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 EARTH_R = 6378137.0
 
 

@@ -24,6 +24,21 @@ def value_noise(shape: tuple[int, int], cell_px: float, rng: np.random.Generator
     return out / total
 
 
+def speckle(shape: tuple[int, int], density: float, radius_px: float,
+            rng: np.random.Generator) -> np.ndarray:
+    """Sharp random blobs (leaves, grit, dirt) in about [-1, 1] (float32): impulses of random sign
+    at ``density`` per pixel, each spread to a blob of ``radius_px``. Gives a feature detector
+    plenty of distinct, well-localised blobs."""
+    imp = np.zeros(shape, np.float32)
+    n = int(shape[0] * shape[1] * density)
+    ys, xs = rng.integers(0, shape[0], n), rng.integers(0, shape[1], n)
+    imp[ys, xs] = rng.uniform(-1.0, 1.0, n).astype(np.float32)
+    k = max(1, int(round(radius_px)))
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1)).astype(np.float32)
+    out = cv2.filter2D(imp, -1, ker)
+    return np.clip(cv2.GaussianBlur(out, (0, 0), 0.6), -1.0, 1.0)
+
+
 def tileable_grain(size: int, rng: np.random.Generator, slope: float = 1.3) -> np.ndarray:
     """Periodic grey grain (uint8, mean 128) from a power-law spectrum with random phases, plus
     sparse pebbles: asphalt/synthetic-surface detail for the ground close to the camera."""

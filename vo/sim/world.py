@@ -201,6 +201,62 @@ def _draw_polys(mask: np.ndarray, polys: list[np.ndarray], x0: float, y1: float)
         cv2.fillConvexPoly(mask, np.round(q * 8).astype(np.int32), 1.0, cv2.LINE_AA, 3)
 
 
+MARK_COLOURS = ((40, 210, 240), (200, 120, 30), (60, 170, 60), (238, 240, 240), (40, 40, 45))
+
+
+def _px(p: np.ndarray, x0: float, y1: float) -> np.ndarray:
+    """World xy (N, 2) → ground-atlas pixel coordinates with 3 fractional bits (for cv2 shift)."""
+    q = np.column_stack(((p[:, 0] - x0) / GROUND_RES, (y1 - p[:, 1]) / GROUND_RES))
+    return np.round(q * 8).astype(np.int32)
+
+
+def _paint_marks(img: np.ndarray, track: Track, rng: np.random.Generator, x0: float,
+                 y1: float) -> None:
+    for lane in range(1, track.lanes + 1):
+        s = float(rng.uniform(0, 3))
+        while s < track.length:
+            s += float(rng.uniform(2.0, 5.0))
+            sa = np.array(s)
+            w = float(track.width_at(sa))
+            lw = w / track.lanes
+            dc = w / 2 - (lane - 0.5) * lw + float(rng.uniform(-0.2, 0.2)) * lw
+            th = float(track.heading_at(sa))
+            t, nrm = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+            c = track.point(sa, np.array(dc))
+            col = tuple(float(v) for v in MARK_COLOURS[int(rng.integers(0, len(MARK_COLOURS)))])
+            kind = int(rng.integers(0, 4))
+            a, b = float(rng.uniform(0.05, 0.12)), float(rng.uniform(0.12, 0.3))
+            if kind == 0:    # bar across the lane
+                poly = [c - a * t - b * nrm, c + a * t - b * nrm, c + a * t + b * nrm,
+                        c - a * t + b * nrm]
+            elif kind == 1:  # triangle
+                poly = [c - b * t - b * nrm, c - b * t + b * nrm, c + b * t]
+            elif kind == 2:  # chevron (two triangles)
+                poly = [c - a * t - b * nrm, c + b * t, c - a * t + b * nrm, c + (b - a) * t]
+            else:            # dot pair
+                for k in (-1, 1):
+                    q = _px((c + k * b * nrm)[None], x0, y1)[0]
+                    cv2.circle(img, (int(q[0]), int(q[1])), int(8 * a / GROUND_RES), col, -1,
+                               cv2.LINE_AA, 3)
+                continue
+            pts = _px(np.array(poly), x0, y1)
+            if kind == 2:
+                cv2.fillPoly(img, [pts], col, cv2.LINE_AA, 3)
+            else:
+                cv2.fillConvexPoly(img, pts, col, cv2.LINE_AA, 3)
+    # debris: leaves, grit and paint specks, a few per square metre over road and verges
+    n = int(track.length * float(track.width.mean() + 2.0) * 3)
+    ss = rng.uniform(0, track.length, n)
+    dd = rng.uniform(-0.5, 0.5, n) * (track.width_at(ss) + 2.0)
+    q = _px(track.point(ss, dd), x0, y1)
+    rad = (rng.uniform(0.01, 0.035, n) / GROUND_RES * 8).astype(int)
+    shade = rng.uniform(0.25, 1.6, n)
+    for (u, v), r, k in zip(q, rad, shade, strict=True):
+        px = img[min(max(v >> 3, 0), img.shape[0] - 1), min(max(u >> 3, 0), img.shape[1] - 1)]
+        cv2.circle(img, (int(u), int(v)), int(r), tuple(float(x) for x in px * k), -1,
+                   cv2.LINE_AA, 3)
+
+
 def build_world(track: Track, seed: int, n: Nuisances) -> World:
     rng = np.random.default_rng([seed, 1234])
     crossings = _crossings(track)
@@ -286,6 +342,9 @@ def build_world(track: Track, seed: int, n: Nuisances) -> World:
     cov = (cov * paint)[..., None]
     img = img * (1 - cov) + WHITE * (0.95 + 0.05 * mid) * cov
     del cov, q, kk, dist
+    # small painted marks inside the lanes (hurdle bars, triangles, chevrons, dots) and debris:
+    # distinct, high-contrast features a few metres ahead, different at every place
+    _paint_marks(img, track, rng, x0, y1)
     # tyre marks and stains
     dark = np.zeros((H, W), np.float32)
     for _ in range(int(round(n.tyre_marks * track.length / 5.0))):

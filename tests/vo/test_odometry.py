@@ -1,0 +1,132 @@
+"""Monocular VO on real sequences (../shared/data): accuracy, scale consistency under irregular
+frame rates, metric scale from the camera height, rotation-only motion, and frames without
+features. Figures measured on this machine are in the comments; thresholds are the targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.conftest import dataset
+from vo.config import VOConfig
+from vo.evaluate import ate, rpe
+from vo.odometry import run_vo
+from vo.sources import open_source
+
+pytestmark = pytest.mark.slow
+
+DROP_PATTERN = (1, 1, 3, 1, 3)   # kept frames 0,1,2,5,6,9,10,11,14,...: steps vary 3x
+
+
+def _kitti(**kw):
+    return open_source(dataset("kitti06_vo"), **kw)
+
+
+@pytest.fixture(scope="module")
+def kitti_frames():
+    src = _kitti()
+    return src, list(src)
+
+
+@pytest.fixture(scope="module")
+def sift_bf(kitti_frames):
+    src, frames = kitti_frames
+    return run_vo(frames, src.camera, VOConfig(features="sift", matcher="bf"))
+
+
+def test_kitti_sift_bf_accuracy(kitti_frames, sift_bf):
+    src, frames = kitti_frames
+    tr, st = sift_bf.trajectory, sift_bf.stats
+    assert len(tr) == len(frames) == 51
+    np.testing.assert_allclose(tr.timestamps, src.groundtruth.timestamps)
+    e = ate(src.groundtruth, tr, "sim3").rmse
+    assert e <= 0.08                        # measured 0.037 m over 59.9 m
+    assert len(st.failed) == 0
+    assert st.keyframes >= 10 and np.median(st.inliers) >= 60
+    assert np.mean(st.matches_after) < np.mean(st.matches_before)
+
+
+def test_kitti_orb_bf_accuracy(kitti_frames):
+    src, frames = kitti_frames
+    res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="bf"))
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.15   # measured 0.084 m
+
+
+def test_kitti_orb_klt_accuracy(kitti_frames):
+    src, frames = kitti_frames
+    res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="klt"))
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.08   # measured 0.022 m
+    assert res.stats.keyframes < len(frames) // 2                       # KLT: sparse keyframes
+
+
+def test_irregular_frame_steps_keep_one_scale(kitti_frames, sift_bf):
+    src_all, _ = kitti_frames
+    ids, i, k = [], 0, 0
+    while i < 51:
+        ids.append(i)
+        i += DROP_PATTERN[k % len(DROP_PATTERN)]
+        k += 1
+    assert ids[:9] == [0, 1, 2, 5, 6, 9, 10, 11, 14]
+    src = _kitti(indices=ids)
+    gt = src.groundtruth
+    steps = np.linalg.norm(np.diff(gt.positions, axis=0), axis=1)
+    assert steps.max() / steps.min() > 2.8
+    res = run_vo(list(src), src.camera, VOConfig())
+    e_drop = ate(gt, res.trajectory, "sim3").rmse
+    e_all = ate(src_all.groundtruth, sift_bf.trajectory, "sim3").rmse
+    assert e_drop <= 1.25 * e_all           # measured 0.032 vs 0.037 m
+    # the estimated step lengths follow the true 3x changes (not unit steps)
+    est = np.linalg.norm(np.diff(res.trajectory.positions, axis=0), axis=1)
+    ratio = est / steps
+    assert np.std(ratio / np.median(ratio)) < 0.05
+
+
+def test_kitti_camera_height_gives_metric_scale(kitti_frames):
+    src, frames = kitti_frames
+    res = run_vo(frames, src.camera, VOConfig(camera_height=1.65))
+    gt = src.groundtruth
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05          # measured 0.033 m
+    e_se3 = ate(gt, res.trajectory, "se3").rmse
+    assert e_se3 <= 0.02 * gt.path_length()                     # measured 0.07 m (0.1 %)
+    assert res.stats.ground_keyframes >= 20
+
+
+def test_tum_rotation_dominant_distorted():
+    src = open_source(dataset("tum_fr1_rpy_vo"))
+    assert src.camera.is_distorted
+    frames = list(src)
+    gt = src.groundtruth
+    gt_rot = rpe(gt, gt).rot_deg  # zero; keeps the API honest
+    assert gt_rot.rmse == 0
+    for cfg, rmse_max, rpe10_max in ((VOConfig(), 2.0, 12.0),
+                                     (VOConfig(features="orb", matcher="klt"), 0.8, 2.0)):
+        res = run_vo(frames, src.camera, cfg)
+        tr = res.trajectory
+        assert len(tr) == 150
+        assert np.all(np.isfinite(tr.poses))
+        r1 = rpe(gt, tr)
+        # GT turns 2.0 deg per frame (19.6 deg per 10 frames); measured SIFT+BF median 0.35,
+        # RMSE 1.4 (17 blurred frames filled by prediction); ORB+KLT median 0.38, RMSE 0.55
+        assert np.median(r1.rot_errors_deg) < 0.5
+        assert r1.rot_deg.rmse < rmse_max
+        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 9.5 / 1.3
+        a = ate(gt, tr, "sim3")
+        assert a.rmse < 0.06                                     # measured 0.033 / 0.028 m
+        # no invented translation: the aligned path is not longer than 1.5x the true 0.39 m
+        assert a.alignment.scale * tr.path_length() < 1.5 * gt.path_length()
+        assert len(res.stats.failed) <= 25
+
+
+def test_black_frame_is_filled_and_reported(kitti_frames):
+    src, frames = kitti_frames
+    frames = list(frames[:30])
+    black = frames[15]
+    frames[15] = type(black)(black.index, black.timestamp, np.zeros_like(black.image),
+                             black.camera, black.gt_pose)
+    for cfg in (VOConfig(), VOConfig(features="orb", matcher="klt")):
+        res = run_vo(frames, src.camera, cfg)
+        assert len(res.trajectory) == 30
+        assert res.stats.failed == [15]
+        assert res.stats.status[15] == "filled"
+        gt = src.groundtruth.subset(np.arange(30))
+        assert ate(gt, res.trajectory, "sim3").rmse < 0.1

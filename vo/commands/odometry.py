@@ -1,0 +1,136 @@
+"""``kartvo odometry SOURCE -o OUT.txt``: monocular VO over a frame source.
+
+Writes one pose per input frame (TUM or KITTI format, atomically), prints the run statistics
+(frames, keyframes, inliers, matches before/after the ratio test, failures, ms/frame) and, when
+the source has ground truth, the Sim(3)-aligned ATE. Settings: defaults of ``VOConfig``, then
+``--config FILE`` (TOML), then the options given here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import logging
+from pathlib import Path
+
+from vo.cliutil import apply_common, make_parser, progress
+from vo.errors import VOError
+
+log = logging.getLogger(__name__)
+
+
+def add_vo_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by `odometry` and `compare` (source selection and VO settings)."""
+    p.add_argument("source", help="frame source: a dataset folder, recording, video, ...")
+    p.add_argument("--source-type", help="force the source type (see vo.sources.SOURCE_TYPES)")
+    p.add_argument("--camera", default=None,
+                   help="camera of a multi-camera recording (kart recordings: centre, left, "
+                        "right; default centre)")
+    p.add_argument("--calib", help="calibration file overriding the source's own")
+    p.add_argument("--config", help="TOML file with VO settings (keys of vo.config.VOConfig)")
+    p.add_argument("--max-frames", type=int, help="use at most N frames")
+    p.add_argument("--camera-height", type=float,
+                   help="camera height above the ground in metres: metric, drift-free scale "
+                        "(KITTI 1.65, the kart 0.19)")
+
+
+def load_config(args: argparse.Namespace, **overrides):
+    from vo.config import VOConfig
+
+    mf = getattr(args, "max_frames", None)
+    if mf is not None and mf < 1:
+        raise VOError(f"--max-frames must be at least 1, got {mf}")
+    cfg = VOConfig.from_toml(args.config) if getattr(args, "config", None) else VOConfig()
+    return cfg.replace(max_frames=getattr(args, "max_frames", None),
+                       camera_height=getattr(args, "camera_height", None), **overrides)
+
+
+def open_from_args(args: argparse.Namespace):
+    from vo.sources import detect_source_type, open_source
+
+    kind = args.source_type or detect_source_type(args.source)
+    kw = {}
+    if args.camera is not None:
+        if kind != "kartlog":
+            raise VOError(f"--camera selects a camera of a kart recording; {args.source} is a "
+                          f"{kind} source", args.source)
+        kw["cam"] = args.camera
+    return open_source(args.source, kind, camera=args.calib, **kw)
+
+
+def frames_of(src, max_frames: int | None):
+    n = len(src)
+    if max_frames is not None:
+        n = min(n, max_frames)
+    return itertools.islice(iter(src), n), n
+
+
+def main(argv: list[str]) -> int:
+    p = make_parser("odometry", "Monocular visual odometry: camera trajectory from a frame "
+                    "source (one pose per frame).")
+    add_vo_options(p)
+    p.add_argument("-o", "--out", required=True, help="trajectory file to write")
+    p.add_argument("--format", choices=("tum", "kitti"), default="tum",
+                   help="trajectory format (default tum)")
+    p.add_argument("--features", choices=("orb", "sift", "rootsift"))
+    p.add_argument("--matcher", choices=("bf", "flann", "klt"))
+    p.add_argument("--ratio", type=float, help="Lowe ratio (default 0.7, range 0.5-0.95)")
+    p.add_argument("--plot", help="write a top-view plot of the trajectory here (PNG)")
+    args = p.parse_args(argv)
+    apply_common(args)
+
+    from vo.odometry import run_vo
+    from vo.odometry_report import plot_trajectories, score
+
+    cfg = load_config(args, features=args.features, matcher=args.matcher, ratio=args.ratio)
+    src = open_from_args(args)
+    frames, n = frames_of(src, cfg.max_frames)
+    res = run_vo(frames, src.camera, cfg,
+                 progress=lambda it: progress(it, total=n, desc="odometry"))
+    tr, st = res.trajectory, res.stats
+    if len(tr) == 0:
+        raise VOError("the source gave no frames", args.source)
+    tr.save(args.out, args.format)
+    inl = st.inliers[1:] or [0]
+    print(f"kartvo odometry: {st.frames} frames, {st.keyframes} keyframes, "
+          f"{cfg.features}+{cfg.matcher} -> {args.out} ({args.format})")
+    print(f"  inliers per frame: median {sorted(inl)[len(inl) // 2]}, min {min(inl)}; "
+          f"matches before/after ratio test: {sum(st.matches_before) / st.frames:.0f} / "
+          f"{sum(st.matches_after) / st.frames:.0f} per frame")
+    print(f"  failures: {len(st.failed)}" + (f" (frames {_ranges(st.failed)}, filled by "
+                                             "prediction)" if st.failed else ""))
+    print(f"  time: {st.ms_per_frame:.1f} ms/frame ({1000 / max(st.ms_per_frame, 1e-9):.1f} "
+          "frames/s)")
+    if cfg.camera_height is not None:
+        print(f"  metric scale from the ground plane: {st.ground_keyframes} keyframes, "
+              f"{st.metric_scale:.4g} m per map unit")
+    gt = src.groundtruth
+    sc = score(gt, tr) if gt is not None else None
+    if sc is not None:
+        extra = f", SE(3) {sc.ate_se3:.3f} m" if cfg.camera_height is not None else ""
+        print(f"  ATE (Sim(3)-aligned) {sc.ate_sim3:.3f} m over {sc.gt.path_length():.1f} m "
+              f"of ground truth ({sc.n} frames){extra}; RPE {sc.rpe_rot_deg:.3f} deg/frame")
+    if args.plot:
+        if sc is not None:
+            plot_trajectories(args.plot, sc.gt, {f"{cfg.features}+{cfg.matcher}": sc.est_aligned},
+                              f"{Path(args.source).name}: ATE {sc.ate_sim3:.3f} m (Sim(3))")
+        else:
+            plot_trajectories(args.plot, None, {f"{cfg.features}+{cfg.matcher}": tr},
+                              f"{Path(args.source).name} (no ground truth, arbitrary scale)")
+        print(f"  plot: {args.plot}")
+    return 0
+
+
+def _ranges(ids: list[int]) -> str:
+    out, start, prev = [], None, None
+    for i in ids:
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            out.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = i
+    if start is not None:
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+    return ", ".join(out[:10]) + (" ..." if len(out) > 10 else "")
