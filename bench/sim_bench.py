@@ -3,7 +3,8 @@
 Prints frames/s for one 848×480 centre camera and for the three-camera rig (centre 848×480 +
 two 424×240 side cameras), without and with the default nuisances, and the ratio of each to a
 bare ``cv2.warpPerspective`` of the ground atlas to the same 848×480 size, measured in the same
-run. Target: >= 60 frames/s for one camera. Usage: python bench/sim_bench.py [--frames N]
+run. Times are process CPU time (one thread), best of three runs, because the machine is
+shared. Target: >= 60 frames/s for one camera. Usage: python bench/sim_bench.py [--frames N]
 """
 
 from __future__ import annotations
@@ -15,12 +16,17 @@ import cv2
 import numpy as np
 
 
-def _time(fn, n: int) -> float:
+def _time(fn, n: int, trials: int = 3) -> float:
+    """Seconds per call: the best of ``trials`` runs over ``n`` frames (the machine is shared,
+    so the best run is the one least disturbed by other processes), on the process CPU clock."""
     fn(0)  # warm-up
-    t0 = time.perf_counter()
-    for i in range(n):
-        fn(i)
-    return (time.perf_counter() - t0) / n
+    best = float("inf")
+    for _ in range(trials):
+        t0 = time.process_time()
+        for i in range(n):
+            fn(i)
+        best = min(best, (time.process_time() - t0) / n)
+    return best
 
 
 def main() -> None:

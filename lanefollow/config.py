@@ -85,6 +85,7 @@ class LaneConfig:
     ridge_halfwidth: float = 0.035      # half-width of the perpendicular profile, x width
     ridge_per_row: float = 0.0          # > 0: half-width = this x rows below the horizon,
     ridge_halfwidth_max: float = 0.035  # clipped to [ridge_halfwidth, this] x width
+    ridge_smooth: int = 0               # average this many neighbouring profiles (worn paint)
     ridge_min_contrast: float = 12.0    # marking minus background (channel units)
     ridge_min_support: float = 0.08     # valid samples along the line, fraction of ROI height
     ridge_max_width: float = 0.6        # marking width at most this fraction of the window

@@ -31,7 +31,8 @@ class MarkingFit:
 
 
 def _profiles(prep: Prepared, p0: np.ndarray, d: np.ndarray, n: np.ndarray, ts: np.ndarray,
-              offs: np.ndarray, excluded: list[tuple[float, float, float, float]]) -> np.ndarray:
+              offs: np.ndarray, excluded: list[tuple[float, float, float, float]],
+              smooth: int = 0) -> np.ndarray:
     """``offs`` is (T, O): the offsets of each profile (they may widen towards the kart)."""
     """Channel values at p0 + t d + o n (rows: t, columns: o); NaN outside the ROI."""
     xs = p0[0] + ts[:, None] * d[0] + offs * n[0]
@@ -44,7 +45,27 @@ def _profiles(prep: Prepared, p0: np.ndarray, d: np.ndarray, n: np.ndarray, ts: 
     for ex0, ey0, ex1, ey1 in excluded:
         outside |= (xs >= ex0) & (xs <= ex1) & (ys >= ey0) & (ys <= ey1)
     prof[outside] = np.nan
+    if smooth > 1 and len(ts) >= smooth:
+        # average neighbouring profiles along the line: worn paint and texture are noise
+        # along it, the marking is not
+        prof = _nan_running_mean(prof, smooth)
     return prof
+
+
+def _nan_running_mean(a: np.ndarray, k: int) -> np.ndarray:
+    """Mean over ``k`` neighbouring rows ignoring NaN; NaN stays NaN."""
+    fin = np.isfinite(a)
+    v = np.where(fin, a, 0.0)
+    r = k // 2
+    pad_v = np.pad(v, ((r + 1, r), (0, 0)))
+    pad_n = np.pad(fin.astype(np.float32), ((r + 1, r), (0, 0)))
+    cs_v, cs_n = np.cumsum(pad_v, axis=0), np.cumsum(pad_n, axis=0)
+    tot = cs_v[k:] - cs_v[:-k]
+    cnt = cs_n[k:] - cs_n[:-k]
+    with np.errstate(all="ignore"):
+        out = (tot / np.maximum(cnt, 1.0)).astype(np.float32)
+    out[~fin] = np.nan
+    return out
 
 
 def _nanmean(a: np.ndarray) -> np.ndarray:
@@ -91,6 +112,9 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
     filled = np.where(np.isnan(central), -np.inf, central)
     ip = np.argmax(filled, axis=1) + c_lo
     peak = prof[np.arange(n_t), ip]
+    # near the image border one side of a profile may be outside: use the side that is there
+    bg_l = np.where(np.isfinite(bg_l), bg_l, bg_r)
+    bg_r = np.where(np.isfinite(bg_r), bg_r, bg_l)
     bg = 0.5 * (bg_l + bg_r)
     half = 0.5 * (peak + bg)
     contrast = peak - np.maximum(bg_l, bg_r)
@@ -211,7 +235,7 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
             break
         ts = -step[inside]
         o2 = offs(pb[1] + ts * u[1])
-        prof = _profiles(prep, pb, u, nrm, ts, o2, excluded)
+        prof = _profiles(prep, pb, u, nrm, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, _ = _centres(prof, o2, cfg)
         ok &= np.abs(np.nan_to_num(centre, nan=1e9)) <= 0.5 * o2[:, -1]
         if ok.sum() < 0.3 * len(ts):
@@ -297,7 +321,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         n = np.array([-d[1], d[0]])
         ts = np.arange(0.0, length, 1.0)
         o2 = offs(p0[1] + ts * d[1])
-        prof = _profiles(prep, p0, d, n, ts, o2, excluded)
+        prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, contrast = _centres(prof, o2, cfg)
         ok = _runs(ok, 3)
         if ok.sum() < min_support:

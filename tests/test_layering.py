@@ -1,4 +1,4 @@
-"""Data flows one way: vo <- retrieval <- mapping; lanefollow uses only vo. Checked on the source."""
+"""Data flows one way: vo <- retrieval <- mapping; lanefollow uses only vo."""
 
 from __future__ import annotations
 

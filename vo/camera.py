@@ -103,8 +103,9 @@ def load_camera(path: str | Path, size: tuple[int, int] | None = None) -> Pinhol
     """Read a calibration file, deciding the format by extension and content.
 
     Formats: ``intrinsics.json``; KITTI ``calib.txt`` (``P0`` line, labelled or not); OpenCV
-    YAML/XML written by ``cv2.FileStorage`` (``camera_matrix``, ``distortion_coefficients``,
-    ``image_width``/``image_height``); ROS ``camera_info`` YAML; EuRoC ``sensor.yaml``.
+    YAML/XML as ``cv2.FileStorage`` writes them (``camera_matrix``,
+    ``distortion_coefficients``, ``image_width``/``image_height``); ROS ``camera_info`` YAML;
+    EuRoC ``sensor.yaml``.
     ``size`` = (width, height) is used when the file does not give the image size (KITTI).
     Anything malformed raises :class:`VOError` naming the file and the problem.
     """
@@ -116,9 +117,9 @@ def load_camera(path: str | Path, size: tuple[int, int] | None = None) -> Pinhol
     head = text.lstrip()[:1]
     if ext == ".json" or head in ("{", "["):
         return camera_from_json_text(text, p, size)
-    if ext == ".xml" or head == "<" or "!!opencv-matrix" in text:
-        return _camera_from_filestorage(p, text, size)
-    if ext in (".yaml", ".yml") or _looks_like_yaml(text):
+    if ext == ".xml" or head == "<":
+        return camera_from_opencv_xml(text, p, size)
+    if ext in (".yaml", ".yml") or "!!opencv-matrix" in text or _looks_like_yaml(text):
         return camera_from_yaml_text(text, p, size)
     return camera_from_kitti_text(text, p, size)
 
@@ -195,7 +196,7 @@ def _make(fx: float, fy: float, cx: float, cy: float, width: int | None, height:
           dist: tuple[float, ...], path: Path | None) -> PinholeCamera:
     if width is None or height is None:
         raise VOError("image size unknown: the file does not give width/height; pass size= "
-                      "(or --camera with a file that has it)", path)
+                      "(or --calib / camera= with a file that has it)", path)
     try:
         return PinholeCamera(float(fx), float(fy), float(cx), float(cy), int(width), int(height),
                              dist)
@@ -281,62 +282,60 @@ def camera_from_kitti_text(text: str, path: Path | None = None,
     return _make(P[0, 0], P[1, 1], P[0, 2], P[1, 2], w, h, (), path)
 
 
-def _camera_from_filestorage(p: Path, text: str, size: tuple[int, int] | None) -> PinholeCamera:
-    import cv2
+def camera_from_opencv_xml(text: str, path: Path | None = None,
+                           size: tuple[int, int] | None = None) -> PinholeCamera:
+    """OpenCV ``FileStorage`` XML (``<opencv_storage>`` with ``camera_matrix`` ...).
 
-    if not text.lstrip().startswith(("%YAML", "<?xml", "<opencv_storage")) and p.suffix.lower() \
-            not in (".xml",):
-        text = "%YAML:1.0\n" + text
+    Read with the standard XML parser rather than ``cv2.FileStorage``, which can hang on
+    malformed input (found by fuzzing: OpenCV 5.1's YAML reader loops forever on some texts).
+    """
+    import xml.etree.ElementTree as ET
+
     try:
-        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except (cv2.error, SystemError) as e:  # SystemError: OpenCV's binding on some bad input
-        raise VOError(f"cv2.FileStorage cannot parse it ({getattr(e, 'err', '') or 'error'})",
-                      p) from None
-    what = "the file"
-    try:
-        if not fs.isOpened():
-            raise VOError("cv2.FileStorage cannot open it", p)
-        what = "camera_matrix"
-        node = fs.getNode("camera_matrix")
-        if node.empty():
-            node = fs.getNode("K")
-        K = node.mat() if not node.empty() else None
-        if K is None:
-            raise VOError("no camera_matrix (3x3 !!opencv-matrix) in OpenCV file", p)
-        K = _matrix(K, 3, 3, "camera_matrix", p)
-        what = "distortion_coefficients"
-        dn = fs.getNode("distortion_coefficients")
-        if dn.empty():
-            dn = fs.getNode("dist_coeffs")
-        dist: tuple[float, ...] = ()
-        if not dn.empty():
-            dm = dn.mat()
-            dist = _dist_tuple(list(np.ravel(dm)) if dm is not None else [], p)
-        what = "image_width/image_height"
-        w = fs.getNode("image_width")
-        h = fs.getNode("image_height")
-        width = _size_int(w.real(), "image_width", p) if not w.empty() else None
-        height = _size_int(h.real(), "image_height", p) if not h.empty() else None
-    except (cv2.error, SystemError) as e:
-        raise VOError(f"bad OpenCV calibration file: cannot read {what} "
-                      f"({getattr(e, 'err', '') or 'parse error'})", p) from None
-    finally:
-        fs.release()
-    if width is None and size:
-        width, height = size
-    return _make(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height, dist, p)
+        root = ET.fromstring(text)
+    except ET.ParseError as e:
+        raise VOError(f"not valid XML ({e})", path) from None
+
+    def node(*names: str) -> ET.Element | None:
+        for n in names:
+            el = root.find(n)
+            if el is not None:
+                return el
+        return None
+
+    def numbers(el: ET.Element) -> list[str]:
+        data = el.find("data")
+        return ((data.text if data is not None else el.text) or "").split()
+
+    km = node("camera_matrix", "K", "Camera_Matrix")
+    if km is None:
+        raise VOError("no camera_matrix in OpenCV XML file", path)
+    K = _matrix([_finite_float(v, "camera_matrix entry", path) for v in
+                 numbers(km)], 3, 3, "camera_matrix", path)
+    dm = node("distortion_coefficients", "dist_coeffs", "Distortion_Coefficients")
+    dist = _dist_tuple(numbers(dm), path) if dm is not None else ()
+    wn, hn = node("image_width"), node("image_height")
+    w = _size_int((wn.text or "").strip(), "image_width", path) if wn is not None else None
+    h = _size_int((hn.text or "").strip(), "image_height", path) if hn is not None else None
+    if (w is None or h is None) and size:
+        w, h = size
+    return _make(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h, dist, path)
 
 
 def camera_from_yaml_text(text: str, path: Path | None = None,
                           size: tuple[int, int] | None = None) -> PinholeCamera:
-    """ROS ``camera_info`` YAML or EuRoC ``sensor.yaml``, parsed without PyYAML."""
+    """OpenCV ``FileStorage`` YAML, ROS ``camera_info`` YAML or EuRoC ``sensor.yaml``.
+
+    Parsed by :mod:`vo.miniyaml` (no PyYAML; tags such as ``!!opencv-matrix`` ignored), not
+    by ``cv2.FileStorage``, which can hang on malformed text.
+    """
     from vo.miniyaml import parse_yaml
 
     d = parse_yaml(text, path)
     if not isinstance(d, dict):
         raise VOError("expected a YAML mapping of calibration keys", path)
     dist_v: object = None
-    if "camera_matrix" in d:  # ROS camera_info
+    if "camera_matrix" in d:  # ROS camera_info, or OpenCV FileStorage YAML
         cm = d["camera_matrix"]
         data = cm.get("data") if isinstance(cm, dict) else cm
         K = _matrix(data, 3, 3, "camera_matrix.data", path)
@@ -417,7 +416,7 @@ def save_json(camera: PinholeCamera, path: str | Path, extra: dict | None = None
 
 def resolve_camera(camera: PinholeCamera | str | Path | None,
                    size: tuple[int, int] | None = None) -> PinholeCamera | None:
-    """A ``--camera`` override: a camera, a calibration file path, or ``None``."""
+    """A ``camera=`` / ``--calib`` override: a camera, a calibration file, or ``None``."""
     if camera is None or isinstance(camera, PinholeCamera):
         return camera
     return load_camera(camera, size)

@@ -287,8 +287,8 @@ def associate_trajectories(ref: Trajectory, est: Trajectory, max_dt: float = 0.0
     """The matching poses of both trajectories, in ``ref`` order.
 
     ``by="time"`` pairs by timestamp (within ``max_dt`` s), ``"index"`` pairs pose i with pose
-    i (lengths must agree), ``"auto"`` uses index when the lengths agree and the timestamps are
-    identical or both are plain frame numbers, else time.
+    i (lengths must agree), ``"auto"`` uses index when the lengths agree and the timestamps
+    agree within ``max_dt``, else time.
     """
     if by not in ("auto", "time", "index"):
         raise VOError(f"unknown association {by!r} (expected auto, time or index)")
@@ -325,7 +325,15 @@ class Evaluation:
     gt_length_m: float
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Plain JSON-ready values (NaN, e.g. no complete KITTI segment, becomes None)."""
+        def clean(v: object) -> object:
+            if isinstance(v, dict):
+                return {k: clean(x) for k, x in v.items()}
+            if isinstance(v, float) and not np.isfinite(v):
+                return None
+            return v
+
+        return clean(asdict(self))  # type: ignore[return-value]
 
 
 def evaluate(ref: Trajectory, est: Trajectory, align_method: str = "sim3", delta: int = 1,
@@ -336,7 +344,10 @@ def evaluate(ref: Trajectory, est: Trajectory, align_method: str = "sim3", delta
     aligned = res.aligned
     rp = rpe(r.poses, aligned, delta) if len(r) > delta else None
     nan = ErrorStats.of(np.zeros(0))
-    k = kitti_errors(r.poses, aligned)
+    try:
+        k = kitti_errors(r.poses, aligned)
+    except VOError as err:  # e.g. a ground truth that does not move: ATE/RPE still stand
+        k = KittiResult(float("nan"), float("nan"), (), 0, {}, err.message)
     return Evaluation(
         n_poses=len(r), align=align_method, scale=res.alignment.scale, ate=res.stats,
         rpe_delta=delta, rpe_trans=rp.trans if rp else nan, rpe_rot_deg=rp.rot_deg if rp else nan,

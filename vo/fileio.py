@@ -1,4 +1,4 @@
-"""Atomic file writes: temp file in the same folder, then rename, so a crash never leaves half a file."""
+"""Atomic file writes: a temp file in the same folder, then rename (no half files on a crash)."""
 
 from __future__ import annotations
 

@@ -398,8 +398,9 @@ class MonocularVO:
         T = make_T(rel.R, np.zeros(3)) @ kf.T_cw
         self._remember(frame, T)
         status = "rotation" if rel.kind == "rotation" else "init"
-        fading = (rel.n_inliers < 3 * cfg.min_inliers or len(ob.kf_i) < 0.3 * len(kf.xy)
-                  or (self.klt_mode and rel.n_inliers < cfg.klt_min_tracks))
+        n_corr = len(ob.kf_i)
+        fading = (n_corr < 3 * cfg.min_inliers or n_corr < 0.3 * len(kf.xy)
+                  or (self.klt_mode and n_corr < cfg.klt_min_tracks))
         if fading:
             # the first keyframe is leaving the view: start again from this frame
             self._pending.clear()
@@ -408,8 +409,8 @@ class MonocularVO:
                 return FrameRecord(new.id, np.eye(4), ts, status, rel.n_inliers, nb, na)
         self._pending.append((frame, ob.kf_i.copy(), ob.p_cur.copy()))
         if self.klt_mode:
-            sel = rel.inliers
-            self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur[sel], ob.kf_i[sel]
+            # keep every track (a translating camera breaks the rotation-only model)
+            self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur, ob.kf_i
         return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, status, rel.n_inliers, nb, na)
 
     def _resolve_pending(self) -> None:

@@ -105,7 +105,12 @@ def relative_pose(p1: np.ndarray, p2: np.ndarray, K: np.ndarray, method: str = "
         return _rotation_only(p1, p2, K, threshold, min_inliers)
     par = float(np.median(rotation_parallax(p1[inl], p2[inl], R, K)))
     if par < min_parallax_px:
-        return _rotation_only(p1, p2, K, threshold, min_inliers)
+        # Too little parallax for structure. Near-pure rotation: the rotation fitted to the
+        # rays is exact; some translation: the essential matrix's rotation is the better one.
+        rot = _rotation_only(p1, p2, K, threshold, min_inliers)
+        if rot.kind == "rotation" and rot.parallax_px < 1.0:
+            return rot
+        return RelativePose(R, np.zeros(3), inl, par, "rotation")
     return RelativePose(R, t.ravel() / np.linalg.norm(t), inl, par, "ok")
 
 

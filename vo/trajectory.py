@@ -7,6 +7,7 @@ Both are read and written exactly as evo and the KITTI devkit expect.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,33 @@ from vo.fileio import atomic_write_text
 
 # KITTI files print rotations to ~7 digits; anything further from orthonormal is not a pose.
 ROTATION_TOLERANCE = 1e-3
+
+log = logging.getLogger("vo.trajectory")
+
+
+def _checked_rotations(R: np.ndarray, path: str | Path | None) -> np.ndarray:
+    """KITTI 3×3 blocks as rotations. A block that is a uniform scale times a rotation (what
+    multiplying poses by a Sim(3) matrix gives) has its scale removed, with a warning;
+    anything else that is not orthonormal is a :class:`VOError`."""
+    RtR = np.einsum("nji,njk->nik", R, R)
+    s2 = np.trace(RtR, axis1=1, axis2=2) / 3.0
+    det = np.linalg.det(R)
+    ok_scaled = (s2 > 1e-12) & (det > 0)
+    s = np.sqrt(np.where(ok_scaled, s2, 1.0))
+    Rn = R / s[:, None, None]
+    dev = np.abs(np.einsum("nji,njk->nik", Rn, Rn) - np.eye(3)).max(axis=(1, 2))
+    bad = (~ok_scaled) | (dev > ROTATION_TOLERANCE)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise VOError(f"pose {i + 1}: the 3x3 part is not a rotation (|R^T R - I| = "
+                      f"{np.abs(RtR[i] - np.eye(3)).max():.3g})", path)
+    scaled = np.abs(s - 1.0) > ROTATION_TOLERANCE
+    if np.any(scaled):
+        log.warning("%s: %d pose(s) have a scaled rotation (scale %.4g at pose %d); the scale "
+                    "was removed", path, int(scaled.sum()), s[np.argmax(scaled)],
+                    int(np.argmax(scaled)) + 1)
+        return Rn
+    return R
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
@@ -144,12 +172,7 @@ class Trajectory:
         if not rows:
             raise VOError("no poses in KITTI trajectory file", path)
         a = np.array(rows).reshape(-1, 3, 4)
-        R = a[:, :, :3]
-        dev = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
-        if np.any(dev > ROTATION_TOLERANCE):
-            bad = int(np.argmax(dev > ROTATION_TOLERANCE))
-            raise VOError(f"pose {bad + 1}: the 3x3 part is not a rotation (|R^T R - I| = "
-                          f"{dev[bad]:.3g})", path)
+        a[:, :, :3] = _checked_rotations(a[:, :, :3], path)
         poses = np.tile(np.eye(4), (len(a), 1, 1))
         poses[:, :3, :] = a
         if timestamps is None:

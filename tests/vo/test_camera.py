@@ -106,6 +106,31 @@ def test_opencv_yaml_roundtrip(tmp_path: Path):
     fs.release()
 
 
+def test_opencv_xml_and_old_yaml(tmp_path: Path):
+    import cv2
+
+    cam = PinholeCamera(700.0, 701.0, 320.5, 240.25, 640, 480, (0.1, -0.05, 0.0, 0.001, 0.02))
+    for name in ("c.xml", "c.yml"):
+        fs = cv2.FileStorage(str(tmp_path / name), cv2.FILE_STORAGE_WRITE)
+        fs.write("camera_matrix", cam.K)
+        fs.write("distortion_coefficients", cam.dist_array.reshape(-1, 1))
+        fs.release()
+        assert load_camera(tmp_path / name, size=(640, 480)) == cam
+        with pytest.raises(VOError, match="image size unknown"):
+            load_camera(tmp_path / name)
+    (tmp_path / "bad.xml").write_text("<opencv_storage><camera_matrix><data>1 2</data>")
+    with pytest.raises(VOError, match="not valid XML"):
+        load_camera(tmp_path / "bad.xml")
+
+
+def test_hanging_filestorage_input_is_rejected_quickly(tmp_path: Path):
+    # cv2.FileStorage (OpenCV 5.1) never returns on this text; our reader must not hang
+    f = tmp_path / "x.yaml"
+    f.write_text("   rows: 100000000\n*a\n  - b\n   dt: d")
+    with pytest.raises(VOError):
+        load_camera(f)
+
+
 def test_json_roundtrip_and_nominal(tmp_path: Path):
     cam = nominal_camera(160, 120, 90.0)
     assert cam.fx == pytest.approx(80.0) and cam.cx == pytest.approx(79.5)

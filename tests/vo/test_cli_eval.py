@@ -57,3 +57,19 @@ def test_eval_mismatched_counts(tmp_path: Path, capsys):
     assert rc == 2 and len(err) == 1 and "51 ground-truth poses but 40" in err[0]
     rc = kartvo(["eval", str(gt), str(tmp_path / "missing.txt")])
     assert rc == 2 and "file not found" in capsys.readouterr().err
+
+
+def test_eval_tum_by_timestamp(tmp_path: Path, capsys):
+    """100 Hz mocap GT against a 30 Hz per-frame trajectory: associated by nearest time."""
+    from vo.sources import open_source
+
+    d = dataset("tum_fr1_rpy_vo")
+    per_frame = open_source(d).groundtruth  # GT interpolated at the 150 frame times
+    per_frame.to_tum(tmp_path / "frames.txt")
+    rc = kartvo(["eval", str(d / "groundtruth.txt"), str(tmp_path / "frames.txt"), "--align",
+                 "se3", "--json", str(tmp_path / "r.json"), "-q"])
+    assert rc == 0
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["associated_by"] == "time" and r["n_poses"] == 150
+    assert r["ate"]["rmse"] < 0.005  # interpolated vs nearest sample (<= 5 ms apart)
+    assert "matched by time" in capsys.readouterr().out

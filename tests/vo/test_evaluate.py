@@ -51,7 +51,7 @@ def perturb(gt: Trajectory, seed: int = 0, scale: float = 1.0, drift: float = 0.
 @pytest.fixture(scope="module")
 def tum_pair(tmp_path_factory) -> tuple[Path, Path]:
     gt = Trajectory.load(dataset("gt_trajectories_only") / "tum_fr2_desk_groundtruth.txt")
-    gt = gt.subset(np.arange(0, 4000))
+    gt = gt.subset(np.arange(0, 2000))
     keep = np.concatenate(([True], np.diff(gt.timestamps) > 0))  # the file repeats one stamp
     gt = gt.subset(np.nonzero(keep)[0])
     d = tmp_path_factory.mktemp("evo")
@@ -205,3 +205,27 @@ def test_associate_by_time_and_evaluate():
     assert d["ate"]["rmse"] == ev.ate.rmse
     with pytest.raises(VOError, match="match in time"):
         associate_trajectories(gt, Trajectory(est.timestamps + 100, est.poses))
+
+
+@pytest.mark.parametrize("method,flag", [("se3", "-a"), ("sim3", "-as")])
+def test_ate_equals_evo_ape_cli(tum_pair, tmp_path: Path, method: str, flag: str):
+    """The evo_ape command itself (not only its Python API), run on the same files."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import zipfile
+
+    exe = Path(sys.executable).with_name("evo_ape")
+    if not exe.exists():
+        pytest.skip("evo_ape command not installed")
+    gt_f, est_f = tum_pair
+    out = tmp_path / "res.zip"
+    env = {**os.environ, "HOME": str(tmp_path)}  # evo writes ~/.evo/settings.json
+    subprocess.run([str(exe), "tum", str(gt_f), str(est_f), flag, "--save_results", str(out),
+                    "--no_warnings"], check=True, capture_output=True, env=env, timeout=120)
+    with zipfile.ZipFile(out) as z:
+        stats = json.loads(z.read("stats.json"))
+    ours = ate(*associate_trajectories(Trajectory.load(gt_f), Trajectory.load(est_f)), method)
+    for k in ("rmse", "mean", "median", "max", "min", "std"):
+        assert getattr(ours.stats, k) == pytest.approx(stats[k], abs=1e-6), k

@@ -69,7 +69,10 @@ yaml_atoms = st.sampled_from(["a:", "b: 1", "- x", "  - 2", "[1, 2", "]", "{a: [
                               "camera_matrix:", "  data: [1, 0, 2, 0, 1, 2, 0, 0, 1]",
                               "image_width: 640", "image_height: 480", "  rows: 3", "'q: x",
                               '"unterminated', "!!tag", "%YAML:1.0", "---", "# c", "\t",
-                              "intrinsics: [1, 2, 3, 4]", "resolution: [640, 480]", ":"])
+                              "intrinsics: [1, 2, 3, 4]", "resolution: [640, 480]", ":",
+                              "camera_matrix: !!opencv-matrix", "   rows: 100000000", "*a",
+                              "   dt: d", "   data: [ 1., 0., 2., 0., 1., 2., 0., 0., 1. ]",
+                              "distortion_coefficients: !!opencv-matrix", "&x", "? k"])
 
 
 @FUZZ

@@ -14,7 +14,7 @@ import pytest
 from tests.conftest import dataset
 from vo.camera import PinholeCamera, save_json, save_opencv_yaml
 from vo.errors import VOError
-from vo.sources import Frame, detect_source_type, open_source
+from vo.sources import Frame, FrameSource, detect_source_type, open_source
 from vo.trajectory import Trajectory, rot_to_quat
 
 CAM = PinholeCamera(50.0, 50.0, 31.5, 23.5, 64, 48)
@@ -52,6 +52,7 @@ def test_folder_kitti06_real():
     d = dataset("kitti06_vo")
     assert detect_source_type(d) == "folder"
     src = open_source(d)
+    assert isinstance(src, FrameSource) and src.path == d
     assert len(src) == 51 and src.camera.size == (1226, 370)
     gt = src.groundtruth
     assert len(gt) == 51 and gt.path_length() == pytest.approx(59.9, abs=0.2)
@@ -325,6 +326,7 @@ def test_video_source():
     assert [f.index for f in frames] == [0, 40, 80, 120]
     assert [f.timestamp for f in frames] == pytest.approx([0.0, 1.6, 3.2, 4.8])
     assert frames[0].image.shape == (540, 960, 3) and len(src) == 4
+    assert isinstance(src, FrameSource) and src.groundtruth is None and src.skipped == 0
     irregular = open_source(v, camera="nominal:60", indices=[7, 2, 3])
     assert [f.index for f in irregular] == [7, 2, 3]
 

@@ -53,12 +53,20 @@ def test_quaternion_conventions():
         quat_to_rot(np.zeros((1, 4)))
 
 
-def test_kitti_rejects_non_rotation(tmp_path: Path):
+def test_kitti_rejects_non_rotation(tmp_path: Path, caplog):
     f = tmp_path / "p.txt"
     f.write_text("2 0 0 0 0 1 0 0 0 0 1 0\n")
     with pytest.raises(VOError, match="not a rotation") as e:
         Trajectory.load(f)
     assert e.value.path == f
+    f.write_text("-1 0 0 0 0 1 0 0 0 0 1 0\n")  # a reflection
+    with pytest.raises(VOError, match="not a rotation"):
+        Trajectory.load(f)
+    f.write_text("0 -2 0 5 2 0 0 6 0 0 2 7\n")  # 2 x a rotation: Sim(3)-multiplied pose
+    t = Trajectory.load(f)
+    assert "scaled rotation" in caplog.text
+    assert np.allclose(t.rotations[0], [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    assert np.allclose(t.positions[0], [5, 6, 7])
 
 
 def test_associate_one_to_one():

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from vo.cliutil import apply_common, make_parser
+from vo.errors import VOError
 
 
 def main(argv: list[str]) -> int:
@@ -25,11 +26,14 @@ def main(argv: list[str]) -> int:
 
     res = calibrate(args.images, parse_board(args.board), args.square)
     out = Path(args.output)
-    if out.suffix.lower() == ".json":
-        save_json(res.camera, out, {"rms_reprojection_px": res.rms})
-    else:
-        save_opencv_yaml(res.camera, out, {"rms_reprojection_px": res.rms,
-                                           "views_used": len(res.used)})
+    try:
+        if out.suffix.lower() == ".json":
+            save_json(res.camera, out, {"rms_reprojection_px": res.rms})
+        else:
+            save_opencv_yaml(res.camera, out, {"rms_reprojection_px": res.rms,
+                                               "views_used": len(res.used)})
+    except OSError as e:
+        raise VOError(f"cannot write: {e.strerror or e}", out) from None
     c = res.camera
     print(f"boards detected: {len(res.used)} of {len(res.used) + len(res.skipped)}")
     for f, why in res.skipped.items():

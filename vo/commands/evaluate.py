@@ -77,6 +77,9 @@ def main(argv: list[str]) -> int:
     if ev.kitti_note:
         print(f"note: {ev.kitti_note}")
     if args.json:
-        atomic_write_json(args.json, {"gt": str(args.gt), "est": str(args.est),
-                                      "associated_by": by, **ev.to_dict()})
+        try:
+            atomic_write_json(args.json, {"gt": str(args.gt), "est": str(args.est),
+                                          "associated_by": by, **ev.to_dict()})
+        except OSError as e:
+            raise VOError(f"cannot write: {e.strerror or e}", args.json) from None
     return 0

@@ -159,6 +159,8 @@ def facade(kind: str, cols: int, rows: int, res: float, zmax: float,
         for z in np.arange(0.3, top, 0.6):  # reflective bands
             a, b = _rows_for(z, z + 0.1, zmax, res)
             img[a:b] = (30, 40, 210) if int(z / 0.6) % 2 else (240, 240, 240)
+    elif kind in PROP_KINDS:
+        return prop_facade(kind, cols, rows, res, zmax, rng)
     else:
         raise ValueError(kind)
     # dirt, stains and grit on every surface: sharp blobs a feature detector can localise
@@ -172,3 +174,43 @@ def facade(kind: str, cols: int, rows: int, res: float, zmax: float,
     for text, org, font, scale, col, thick in later:
         cv2.putText(out, text, org, font, scale, col, thick, cv2.LINE_AA)
     return out, top
+
+
+PROP_KINDS = ("crate", "cone", "barrel", "tyres")
+
+
+def prop_facade(kind: str, cols: int, rows: int, res: float, zmax: float,
+                rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Small objects beside the track (crates, cones, barrels, tyre stacks)."""
+    img = np.empty((rows, cols, 3), np.float32)
+    img[:] = SKY
+    top = {"crate": rng.uniform(0.4, 1.5), "cone": rng.uniform(0.3, 0.5),
+           "barrel": rng.uniform(0.6, 1.0), "tyres": rng.uniform(0.4, 1.2)}[kind]
+    r0, r1 = _rows_for(0, float(top), zmax, res)
+    n = r1 - r0
+    z = (zmax - (r0 + np.arange(n) + 0.5) * res)[:, None]
+    if kind == "crate":
+        base = colour(rng, (70, 120, 160), 25)
+        plank = (np.floor(z / 0.1) % 2) * 0.12 + 0.9
+        tex = base * plank[..., None] * np.ones((1, cols, 1), np.float32)
+        tex[:, ::max(2, int(0.25 / res))] *= 0.5
+    elif kind == "cone":
+        band = ((z > 0.12) & (z < 0.2)) | ((z > 0.26) & (z < 0.32))
+        tex = np.where(band[..., None], np.float32([235, 235, 235]),
+                       colour(rng, (30, 110, 240), 15))
+        tex = tex * np.ones((1, cols, 1), np.float32)
+    elif kind == "barrel":
+        base = colour(rng, tuple(rng.uniform(30, 220, 3)), 0)
+        rib = (np.abs((z / top) % 0.33 - 0.16) < 0.02)
+        tex = np.where(rib[..., None], base * 0.5, base) * np.ones((1, cols, 1), np.float32)
+    else:  # tyre stack
+        ring = (np.abs((z % 0.2) - 0.1) < 0.07)
+        tex = np.where(ring[..., None], np.float32([40, 40, 42]), np.float32([95, 95, 100]))
+        tex = tex * np.ones((1, cols, 1), np.float32)
+    spk = speckle((n, cols), 0.02, 1.0, rng)[..., None]
+    img[r0:r1] = np.clip(tex * (1 + 0.25 * spk), 0, 255)
+    out = np.clip(img, 0, 255).astype(np.uint8)
+    if kind in ("crate", "barrel") and cols > 30:
+        cv2.putText(out, _text(rng)[:3], (int(rng.integers(0, max(1, cols - 30))), r1 - 4),
+                    cv2.FONT_HERSHEY_PLAIN, 0.8, (20, 20, 20), 1, cv2.LINE_AA)
+    return out, float(top)

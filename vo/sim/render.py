@@ -72,6 +72,16 @@ class CameraRenderer:
         self.n_bins = int(np.ceil((float(alpha.max()) + 4 * step - self.a_min) / step)) + 1
         bins = ((alpha - self.a_min) / step).astype(np.float32)
         self.bin_map = np.ascontiguousarray(np.stack((bins, np.zeros_like(bins)), -1))
+        bi = np.clip(np.round(bins).astype(np.int64), 0, self.n_bins - 1).ravel()
+        cols = np.broadcast_to(np.arange(W), (H, W)).ravel()
+        self.bin_col_min = np.full(self.n_bins, W, np.int64)
+        self.bin_col_max = np.full(self.n_bins, -1, np.int64)
+        np.minimum.at(self.bin_col_min, bi, cols)
+        np.maximum.at(self.bin_col_max, bi, cols)
+        # bins no pixel falls in (beyond the image) take their neighbours' range
+        have = self.bin_col_max >= 0
+        idx = np.maximum.accumulate(np.where(have, np.arange(self.n_bins), 0))
+        self.bin_col_min, self.bin_col_max = self.bin_col_min[idx], self.bin_col_max[idx]
         self.t_row_max = t.max(axis=1)
         self.t_row_min = t.min(axis=1)
         self.tw = (self.t / WALL_RES).astype(np.float32)
@@ -84,9 +94,13 @@ class CameraRenderer:
         self.atlas_rows = world.wall_atlas.shape[0]
 
     # ------------------------------------------------------------------------------------------
-    def _wall_table(self, C: np.ndarray, yaw: float) -> np.ndarray:
+    def _wall_table(self, C: np.ndarray, yaw: float, props: bool) -> np.ndarray:
+        """(1, bins, 3) float32: distance, atlas column and top height of the nearest wall
+        (``props=False``) or the nearest small object (``props=True``) along each azimuth bin."""
         w = self.world.walls
-        rel_a, rel_b = w.a - C[:2], w.b - C[:2]
+        sel = w.prop if props else ~w.prop
+        wa, wb, u0, du, top = w.a[sel], w.b[sel], w.u0[sel], w.du[sel], w.top[sel]
+        rel_a, rel_b = wa - C[:2], wb - C[:2]
         ang_a = np.arctan2(rel_a[:, 1], rel_a[:, 0]) - yaw
         ang_b = np.arctan2(rel_b[:, 1], rel_b[:, 0]) - yaw
         mid = self.a_min + self.n_bins * self.a_step / 2
@@ -98,9 +112,8 @@ class CameraRenderer:
         hi = np.floor(np.maximum(ba, bb)).astype(np.int64)
         lo, hi = np.maximum(lo, 0), np.minimum(hi, self.n_bins - 1)
         cnt = np.maximum(hi - lo + 1, 0)
-        table = np.empty((1, self.n_bins, 2), np.float32)
+        table = np.zeros((1, self.n_bins, 3), np.float32)
         table[..., 0] = FAR
-        table[..., 1] = 0.0
         total = int(cnt.sum())
         if total == 0:
             return table
@@ -110,7 +123,7 @@ class CameraRenderer:
         phi = yaw + self.a_min + b * self.a_step
         ex, ey = np.cos(phi), np.sin(phi)
         A = rel_a[seg]
-        D = (w.b - w.a)[seg]
+        D = (wb - wa)[seg]
         den = ex * D[:, 1] - ey * D[:, 0]
         den = np.where(np.abs(den) < 1e-12, 1e-12, den)
         r = (A[:, 0] * D[:, 1] - A[:, 1] * D[:, 0]) / den
@@ -124,7 +137,8 @@ class CameraRenderer:
         first = np.concatenate(([True], b[1:] != b[:-1]))
         b, r, lam, seg = b[first], r[first], lam[first], seg[first]
         table[0, b, 0] = r
-        table[0, b, 1] = w.u0[seg] + lam * w.du[seg]
+        table[0, b, 1] = u0[seg] + lam * du[seg]
+        table[0, b, 2] = top[seg]
         return table
 
     def render_canonical(self, C: np.ndarray, yaw: float) -> np.ndarray:
@@ -133,7 +147,7 @@ class CameraRenderer:
         world = self.world
         W, H = self.can.width, self.can.height
         h = float(C[2])
-        table = self._wall_table(C, yaw)
+        table = self._wall_table(C, yaw, props=False)
         hits = table[0, :, 0]
         r_min = float(hits.min())
         r_max = float(hits.max())
@@ -175,7 +189,7 @@ class CameraRenderer:
         # ---- walls and sky
         if wall_end > 0:
             e = wall_end
-            rc = cv2.remap(table, self.bin_map[:e], None, cv2.INTER_LINEAR,
+            rc = cv2.remap(table[..., :2].copy(), self.bin_map[:e], None, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
             my = np.multiply(rc[..., 0], self.tw[:e])
             np.subtract((ZMAX - h) / WALL_RES, my, out=my)
@@ -188,7 +202,40 @@ class CameraRenderer:
                 gmask = (my[s0:] > self.atlas_rows - 0.5).astype(np.uint8)
                 cv2.copyTo(out[s0:e], gmask, wall[s0:])
             out[:e] = wall
+        self._props(out, C, yaw, h)
         return out
+
+    def _props(self, out: np.ndarray, C: np.ndarray, yaw: float, h: float) -> None:
+        """Draw the small objects (poles, crates, cones …) over walls and ground: only pixels
+        whose ray meets an object below its top, inside the objects' bounding box."""
+        pt = self._wall_table(C, yaw, props=True)
+        hit = np.nonzero(pt[0, :, 0] < FAR)[0]
+        if len(hit) == 0:
+            return
+        r_near = float(pt[0, hit, 0].min())
+        r_far = float(pt[0, hit, 0].max())
+        top = float(pt[0, hit, 2].max())
+        b0, b1 = int(hit[0]), int(hit[-1])
+        c0 = int(self.bin_col_min[max(b0 - 1, 0):b1 + 2].min())
+        c1 = int(self.bin_col_max[max(b0 - 1, 0):b1 + 2].max()) + 1
+        t_lo, t_hi = -h / max(r_far, 1e-3), (top - h) / max(r_near, 1e-3)
+        rows = np.nonzero((self.t_row_max >= t_lo) & (self.t_row_min <= t_hi))[0]
+        if c1 <= c0 or len(rows) == 0:
+            return
+        r0, r1 = int(rows[0]), int(rows[-1]) + 1
+        # a nearest-bin lookup: object edges stay crisp (no blend with the FAR of empty bins)
+        bm = self.bin_map[r0:r1, c0:c1]
+        rc = cv2.remap(pt, bm, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        z = h + rc[..., 0] * self.t[r0:r1, c0:c1]
+        mask = ((z >= 0) & (z <= rc[..., 2])).astype(np.uint8)
+        if not mask.any():
+            return
+        my = ((ZMAX - z) / WALL_RES).astype(np.float32)
+        mx = np.ascontiguousarray(rc[..., 1])
+        img = cv2.remap(self.world.wall_atlas, mx, my, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        roi = out[r0:r1, c0:c1]
+        cv2.copyTo(img, mask, roi)
 
     def render(self, C: np.ndarray, yaw: float, R_actual: np.ndarray | None = None) -> np.ndarray:
         """The image of the camera at world centre ``C``, body heading ``yaw`` and actual

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vo.sim.facades import KINDS, SKY, facade
+from vo.sim.facades import KINDS, PROP_KINDS, SKY, facade
 from vo.sim.nuisances import Nuisances, sun_direction
 from vo.sim.textures import colour, mip_levels, tileable_grain, value_noise
 from vo.sim.track import Track, load_track
@@ -42,6 +42,7 @@ class Walls:
     u0: np.ndarray     # (S,) atlas column of the segment start
     du: np.ndarray     # (S,) atlas columns per unit of the segment parameter
     top: np.ndarray    # (S,) facade height (m) for shadows
+    prop: np.ndarray   # (S,) bool: a small object (pole, crate …) drawn over the walls behind it
 
 
 @dataclass
@@ -85,7 +86,7 @@ def _contours(mask: np.ndarray, mode: int) -> tuple[list, np.ndarray | None]:
 
 
 def _wall_loops(track: Track, fx0: float, fy1: float, cres: float, d: np.ndarray, w: np.ndarray,
-                rng: np.random.Generator) -> list[np.ndarray]:
+                rng: np.random.Generator) -> list[tuple[str, np.ndarray]]:
     sur = track.spec.get("surroundings", {})
     outer_gap = float(sur.get("outer_gap_m", 5.0))
     inner_gap = float(sur.get("inner_gap_m", 2.5))
@@ -104,22 +105,44 @@ def _wall_loops(track: Track, fx0: float, fy1: float, cres: float, d: np.ndarray
         return p if (area > 0) == ccw else p[::-1].copy()
 
     cs, _ = _contours(dist <= outer_gap, cv2.RETR_EXTERNAL)
-    loops += [oriented(to_world(cv2.approxPolyDP(max(cs, key=len), 1.0, True)), False)]
+    loops += [("wall", oriented(to_world(cv2.approxPolyDP(max(cs, key=len), 1.0, True)), False))]
     cs, hier = _contours(dist <= inner_gap, cv2.RETR_CCOMP)
     if hier is not None:
         for c, h in zip(cs, hier[0], strict=True):
             if h[3] >= 0 and cv2.contourArea(c) * cres * cres > 4.0:  # a hole: enclosed infield
-                loops.append(oriented(to_world(cv2.approxPolyDP(c, 1.0, True)), True))
-    # poles beside the track, each a small square loop
+                loops.append(("wall", oriented(to_world(cv2.approxPolyDP(c, 1.0, True)), True)))
+    # poles and props (crates, cones, barrels, tyre stacks) beside the track: small closed
+    # loops off the road, near the kart, so that the views have close features (parallax)
+    def free(c: np.ndarray, clear: float) -> bool:
+        """True if ``c`` is at least ``clear`` beyond the road edge of every part of the track."""
+        sn, dn = track.nearest_s(c[None])
+        return abs(float(dn[0])) > float(track.width_at(sn)[0]) / 2 + clear
+
     n_poles = int(sur.get("poles", 0))
     gap = float(sur.get("pole_gap_m", 0.8))
     for s in np.sort(rng.uniform(0, track.length, n_poles)):
         side = rng.choice([-1.0, 1.0])
         dd = side * (float(track.width_at(s)) / 2 + gap)
         c = track.point(np.array(s), np.array(dd))
-        h = 0.06
-        loops.append(np.array([c + (-h, -h), c + (h, -h), c + (h, h), c + (-h, h)]))
+        if free(c, 0.3):
+            loops.append(("pole", _square(c, 0.06, 0.0)))
+    spacing = float(sur.get("prop_spacing_m", 2.5))
+    for s in np.arange(rng.uniform(0, spacing), track.length, spacing):
+        s = s + rng.uniform(-0.4, 0.4) * spacing
+        side = rng.choice([-1.0, 1.0])
+        half = float(rng.uniform(0.15, 0.5))
+        dd = side * (float(track.width_at(s)) / 2 + rng.uniform(0.25, 0.9) + half)
+        c = track.point(np.array(s), np.array(dd))
+        if free(c, half + 0.25):
+            loops.append(("prop", _square(c, half, float(track.heading_at(np.array(s)))
+                                          + rng.uniform(-0.5, 0.5))))
     return loops
+
+
+def _square(c: np.ndarray, h: float, ang: float) -> np.ndarray:
+    """A ccw square of half-size ``h`` centred on ``c``, rotated by ``ang``."""
+    R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    return c + np.array([[-h, -h], [h, -h], [h, h], [-h, h]]) @ R.T
 
 
 def _resample_loop(p: np.ndarray, max_len: float) -> np.ndarray:
@@ -131,21 +154,22 @@ def _resample_loop(p: np.ndarray, max_len: float) -> np.ndarray:
     return np.vstack(out)
 
 
-def _build_walls(loops: list[np.ndarray], rng: np.random.Generator) -> tuple[Walls, np.ndarray]:
+def _build_walls(loops: list[tuple[str, np.ndarray]], rng: np.random.Generator
+                 ) -> tuple[Walls, np.ndarray]:
     rows = int(round(ZMAX / WALL_RES))
-    pole_flags = [len(lp) == 4 and np.ptp(lp[:, 0]) < 0.2 for lp in loops]
-    segs_a, segs_b, u0s, dus, tops, strips = [], [], [], [], [], []
+    segs_a, segs_b, u0s, dus, tops, strips, props = [], [], [], [], [], [], []
     col = 0
-    for lp, is_pole in zip(loops, pole_flags, strict=True):
-        p = lp if is_pole else _resample_loop(lp, 0.5)
+    for what, lp in loops:
+        p = lp if what != "wall" else _resample_loop(lp, 0.5)
         a, b = p, np.roll(p, -1, axis=0)
         seg_len = np.linalg.norm(b - a, axis=1)
         cum = np.concatenate(([0.0], np.cumsum(seg_len)))
         total = int(np.ceil(cum[-1] / WALL_RES)) + 1
         strip = np.empty((rows, total, 3), np.uint8)
         top = np.zeros(total)
-        if is_pole:
-            img, t = facade("pole", total, rows, WALL_RES, ZMAX, rng)
+        if what != "wall":
+            kind = "pole" if what == "pole" else PROP_KINDS[int(rng.integers(0, len(PROP_KINDS)))]
+            img, t = facade(kind, total, rows, WALL_RES, ZMAX, rng)
             strip[:], top[:] = img, t
         else:
             c = 0
@@ -168,10 +192,11 @@ def _build_walls(loops: list[np.ndarray], rng: np.random.Generator) -> tuple[Wal
         u0s.append(col + cum[:-1] / WALL_RES)
         dus.append(seg_len / WALL_RES)
         tops.append(top[np.minimum((cum[:-1] / WALL_RES).astype(int), total - 1)])
+        props.append(np.full(len(a), what != "wall"))
         col += total + 8
     atlas = np.ascontiguousarray(np.hstack(strips))
     walls = Walls(np.vstack(segs_a), np.vstack(segs_b), np.concatenate(u0s),
-                  np.concatenate(dus), np.concatenate(tops))
+                  np.concatenate(dus), np.concatenate(tops), np.concatenate(props))
     return walls, atlas
 
 

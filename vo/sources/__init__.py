@@ -27,6 +27,11 @@ SOURCE_TYPES: dict[str, str] = {
 }
 
 
+# Readers whose ``camera=`` must be a PinholeCamera; the others also take a calibration file
+# (sized from their images) or "nominal:<FOV>".
+_CAMERA_OBJECT_ONLY = ("kartlog", "synthetic")
+
+
 def _module(name: str):
     try:
         return importlib.import_module(SOURCE_TYPES[name])
@@ -53,7 +58,11 @@ def detect_source_type(path: str | Path) -> str:
             mod = _module(name)
         except VOError:
             continue
-        if mod.detect(p):
+        try:
+            claimed = mod.detect(p)
+        except OSError:  # e.g. a folder we may not list: not this layout
+            claimed = False
+        if claimed:
             return name
     raise VOError(
         "cannot tell what kind of frame source this is (see datasets/README.md for the layouts; "
@@ -63,9 +72,19 @@ def detect_source_type(path: str | Path) -> str:
 
 
 def open_source(path: str | Path, source_type: str | None = None,
-                camera: PinholeCamera | None = None, **kwargs) -> FrameSource:
-    """Open ``path`` as a frame source of ``source_type`` (auto-detected when ``None``)."""
+                camera: PinholeCamera | str | Path | None = None, **kwargs) -> FrameSource:
+    """Open ``path`` as a frame source of ``source_type`` (auto-detected when ``None``).
+
+    ``camera`` overrides the source's calibration: a :class:`PinholeCamera`, a calibration
+    file (see :func:`vo.camera.load_camera`), or ``"nominal:<horizontal FOV deg>"``. Common
+    options of the image-file readers: ``max_frames``, ``stride``, ``indices``, ``grey``
+    (see ``datasets/README.md``).
+    """
     name = source_type or detect_source_type(path)
+    if name in _CAMERA_OBJECT_ONLY and isinstance(camera, str | Path):
+        from vo.camera import load_camera
+
+        camera = load_camera(camera)  # these readers take a PinholeCamera, not a file
     return _module(name).open(path if name == "synthetic" else Path(path), camera=camera, **kwargs)
 
 

@@ -162,8 +162,8 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
         w, h = first_image_size(files)
         cam = nominal_donkey_camera(w, h)
         log.warning("%s: no calibration for this car; assuming a nominal %g deg (diagonal) "
-                    "wide-angle camera, fx=fy=%.1f px (pass --camera for a real one)", path,
-                    NOMINAL_DIAGONAL_FOV_DEG, cam.fx)
+                    "wide-angle camera, fx=fy=%.1f px (pass --calib / camera= for a real one)",
+                    path, NOMINAL_DIAGONAL_FOV_DEG, cam.fx)
     else:
         cam = pick_camera(camera, files, path)
     src = ImageSequence(path, cam, files, t, None, None, None, controls, kind="donkeycar",

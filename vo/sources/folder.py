@@ -93,10 +93,9 @@ def read_frames_csv(path: Path) -> dict[int, float]:
 
 def frame_numbers(files: list[Path]) -> np.ndarray | None:
     """Frame numbers from file names like ``000012.png`` (None if not all numeric)."""
-    try:
-        ids = np.array([int(f.stem) for f in files], dtype=np.int64)
-    except ValueError:
+    if not all(f.stem.isdigit() and len(f.stem) < 16 for f in files):
         return None
+    ids = np.array([int(f.stem) for f in files], dtype=np.int64)
     if len(set(ids.tolist())) != len(ids):
         return None
     return ids
@@ -178,7 +177,7 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
         times = np.array([table[int(i)] for i in ids], dtype=np.float64)
     else:
         fps = meta.get("fps_nominal") if isinstance(meta, dict) else None
-        ok = isinstance(fps, int | float) and not isinstance(fps, bool) and fps > 0
+        ok = isinstance(fps, int | float) and not isinstance(fps, bool) and 0 < fps < 1e6
         times = ids.astype(np.float64) / (float(fps) if ok else 1.0)
 
     gt_poses = gt_mask = None

@@ -112,7 +112,7 @@ def pick_camera(camera: PinholeCamera | str | Path | None, files: Sequence[Path]
     if calib is None:
         where = ", ".join(str(b) for b in beside)
         raise VOError(f"no calibration found beside the images (looked for "
-                      f"{', '.join(CALIB_NAMES)} in {where}); pass camera= / --camera "
+                      f"{', '.join(CALIB_NAMES)} in {where}); pass camera= / --calib "
                       "(a calibration file, or nominal:<FOV deg>)", beside[0] if beside else None)
     size = None
     if calib.suffix == ".txt":

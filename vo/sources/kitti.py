@@ -61,7 +61,7 @@ def resolve_sequence(path: Path, sequence: str | int | None) -> Path:
         if len(available) == 1:
             return seqs / available[0]
         raise VOError(f"several sequences here ({', '.join(available)}); choose one with "
-                      "--sequence", path)
+                      "sequence= (--sequence)", path)
     seq = seqs / _seq_name(sequence)
     if not _is_sequence(seq):
         raise VOError(f"no sequence {_seq_name(sequence)} (have: {', '.join(available)})", seqs)

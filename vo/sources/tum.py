@@ -103,7 +103,7 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
         found = default_camera(path)
         if found is None:
             raise VOError("no calibration beside rgb.txt and the folder name does not say "
-                          "freiburg1/2/3; pass camera= / --camera", path)
+                          "freiburg1/2/3; pass camera= / --calib", path)
         name, cam = found
         log.warning("%s: no calibration file; using the published TUM %s intrinsics", path, name)
         size = first_image_size(files)

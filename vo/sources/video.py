@@ -157,7 +157,7 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
         calib = _find_camera(path)
         if calib is None:
             raise VOError("no calibration beside the video (same-name .yaml/.json or "
-                          "intrinsics.json / camera.yaml); pass camera= / --camera (a file, or "
+                          "intrinsics.json / camera.yaml); pass camera= / --calib (a file, or "
                           "nominal:<FOV deg>)", path)
         cam = load_camera(calib, (w, h))
     assert cam is not None

@@ -1,0 +1,66 @@
+"""Demo stage: monocular VO (SIFT + BF) on the centre camera of the demo recording, with ATE
+against the rendered ground truth, a top-view trajectory plot and a per-frame error plot."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+from vo.demo import DemoContext, DemoSection
+
+MAX_FRAMES = 300        # keeps the stage well under 40 s on the shared 2-core machine
+MAX_FRAMES_QUICK = 40
+
+
+def stage(ctx: DemoContext) -> DemoSection:
+    from vo.config import VOConfig
+    from vo.odometry import run_vo
+    from vo.odometry_report import plot_errors, plot_trajectories, score
+    from vo.sources import open_source
+
+    t0 = time.perf_counter()
+    src = open_source(ctx.recording, cam="centre")
+    n = min(len(src), MAX_FRAMES_QUICK if ctx.quick else MAX_FRAMES)
+    cfg = VOConfig(features="sift", matcher="bf", max_frames=n)
+    res = run_vo(itertools.islice(iter(src), n), src.camera, cfg)
+    tr, st = res.trajectory, res.stats
+    out = ctx.out / "odometry"
+    out.mkdir(parents=True, exist_ok=True)
+    tr.save(out / "centre_sift_bf_tum.txt", "tum")
+    metrics: dict[str, float | int | str] = {
+        "frames": st.frames, "keyframes": st.keyframes, "failures": len(st.failed),
+        "ms/frame": round(st.ms_per_frame, 1),
+        "median inliers": int(sorted(st.inliers)[len(st.inliers) // 2]) if st.inliers else 0,
+    }
+    figures = []
+    gt = src.groundtruth
+    sc = score(gt, tr) if gt is not None else None
+    ok = True
+    if sc is not None:
+        path = sc.gt.path_length()
+        metrics["ATE Sim(3) m"] = round(sc.ate_sim3, 3)
+        metrics["path m"] = round(path, 1)
+        metrics["ATE % of path"] = round(100 * sc.ate_sim3 / max(path, 1e-9), 2)
+        metrics["RPE deg/frame"] = round(sc.rpe_rot_deg, 3)
+        figures.append(plot_trajectories(out / "trajectory.png", sc.gt, {"SIFT+BF": sc.est_aligned},
+                                         f"centre camera, {st.frames} frames: ATE "
+                                         f"{sc.ate_sim3:.3f} m (Sim(3))"))
+        figures.append(plot_errors(out / "errors.png", sc.gt.timestamps, sc.errors))
+        ok = bool(sc.ate_sim3 < 0.05 * max(path, 1e-9))
+    else:
+        figures.append(plot_trajectories(out / "trajectory.png", None, {"SIFT+BF": tr}))
+    md = [
+        f"Monocular VO (SIFT on a 4×8 grid, {cfg.n_features} features, BF + ratio "
+        f"{cfg.ratio}, keyframes + PnP against triangulated map points, sliding-window BA over "
+        f"{cfg.ba_window} keyframes) on the first {st.frames} frames of the centre camera.",
+        "",
+        f"- keyframes {st.keyframes}, failures {len(st.failed)} (filled by prediction), "
+        f"{st.ms_per_frame:.1f} ms/frame",
+    ]
+    if sc is not None:
+        md.append(f"- ATE after Sim(3) alignment: **{sc.ate_sim3:.3f} m** over "
+                  f"{sc.gt.path_length():.1f} m of ground truth; RPE {sc.rpe_rot_deg:.3f} "
+                  "deg/frame")
+    md.append(f"- stage time {time.perf_counter() - t0:.1f} s")
+    return DemoSection(title="Visual odometry (centre camera)", markdown="\n".join(md),
+                       metrics=metrics, figures=figures, ok=ok)
