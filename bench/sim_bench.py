@@ -48,10 +48,10 @@ def main() -> None:
             atlas = sc.world.ground[0]
             Ms = [np.array([[1.0, 0.1, 50.0 + i], [0.02, 1.0, 30.0], [1e-5, 1e-4, 1.0]])
                   for i in range(n)]
-            base = _time(lambda i: cv2.warpPerspective(atlas, Ms[i], (848, 480)), n)
+            base = _time(lambda i, a=atlas, m=Ms: cv2.warpPerspective(a, m[i], (848, 480)), n)
             rows.append(("bare cv2.warpPerspective 848x480 (BGR atlas)", base, 1.0))
-        one = _time(lambda i: sc.render(i, "centre"), n)
-        rig = _time(lambda i: [sc.render(i, c) for c in ("centre", "left", "right")], n)
+        one = _time(lambda i, sc=sc: sc.render(i, "centre"), n)
+        rig = _time(lambda i, sc=sc: [sc.render(i, c) for c in ("centre", "left", "right")], n)
         rows.append((f"centre camera 848x480, nuisances={nz}", one, one / base))
         rows.append((f"three-camera rig, nuisances={nz}", rig, rig / base))
         print(f"(world build for nuisances={nz}: {build:.1f} s, once per track/seed/nuisances)")

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lanefollow.config import LaneConfig
+from lanefollow.geometry import lane_width_ratio
 from lanefollow.lines import (
     Candidates,
     Segment,
@@ -131,6 +132,16 @@ class LaneDetector:
                     right, results["right"] = None, SideResult(None, "same marking as left")
                 else:
                     left, results["left"] = None, SideResult(None, "same marking as right")
+        if left is not None and right is not None and cfg.width_tolerance > 0:
+            ratio = lane_width_ratio(left.segment, right.segment, cfg, width, height)
+            if ratio is not None and abs(ratio - 1.0) > cfg.width_tolerance:
+                # not a lane width apart on the ground: one of them is something else (a puddle
+                # edge, a painted arrow, tyre marks); keep the better supported one
+                why = SideResult(None, f"dropped: {ratio:.2f} lane widths from the other side")
+                if left.support >= right.support:
+                    right, results["right"] = None, why
+                else:
+                    left, results["left"] = None, why
         roi_h = prep.marks.shape[0]
         conf = [min(1.0, f.support / (0.5 * roi_h)) for f in (left, right) if f is not None]
         confidence = float(np.mean(conf)) * len(conf) / 2.0 if conf else 0.0

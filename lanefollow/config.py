@@ -36,7 +36,7 @@ class LaneConfig:
     max_wheel_angle_deg: float = 25.0   # wheel angle at |steer| = 1
 
     # --- pre-processing (seed Part 2: grey, CLAHE, Gaussian blur, dilation, Canny) -------------
-    channel: str = "grey"               # grey | white | red_minus_blue | white_yellow
+    channel: str = "white"              # grey | white | red_minus_blue | white_yellow
     clahe_clip: float = 1.0
     clahe_tile: int = 8
     blur_ksize: int = 5
@@ -44,11 +44,11 @@ class LaneConfig:
     normalize_pct: float = 99.0         # stretch this percentile of the ROI to 255 before Canny
     #                                     (0 = off): fixed Canny thresholds then hold from dull,
     #                                     blurred or shaded frames to bright ones
-    tophat: float = 0.03                # white top-hat kernel, fraction of the width (0 = off):
+    tophat: float = 0.1                 # white top-hat kernel, fraction of the width (0 = off):
     #                                     keeps bright bands narrower than it (paint), drops
     #                                     surface texture and shading before Canny
-    canny_low: int = 60
-    canny_high: int = 160
+    canny_low: int = 80
+    canny_high: int = 200
     roi_top: float = 0.5                # region of interest: rows [roi_top*H, roi_bottom*H)
     roi_bottom: float = 1.0
     exclude: tuple[Rect, ...] = ()      # rectangles masked out (car body, bonnet)
@@ -80,16 +80,18 @@ class LaneConfig:
     horizon: float = 0.44               # row of the horizon: cy - fy tan(pitch) for the kart
     vp_band: tuple[float, float] = (0.1, 0.9)
     cluster_inner: bool = True          # keep lines at or inside the mean intercept
+    width_tolerance: float = 0.35       # both boundaries: a lane width (+-35 %) apart on the
+    #                                     ground (needs the camera geometry; 0 = no check)
 
     # --- sub-pixel fit of the marking centre -------------------------------------------------
-    ridge_halfwidth: float = 0.035      # half-width of the perpendicular profile, x width
-    ridge_per_row: float = 0.0          # > 0: half-width = this x rows below the horizon,
-    ridge_halfwidth_max: float = 0.035  # clipped to [ridge_halfwidth, this] x width
+    ridge_halfwidth: float = 0.02       # half-width of the perpendicular profile, x width
+    ridge_per_row: float = 0.4          # > 0: half-width = this x rows below the horizon,
+    ridge_halfwidth_max: float = 0.12   # clipped to [ridge_halfwidth, this] x width
     ridge_smooth: int = 0               # average this many neighbouring profiles (worn paint)
     ridge_min_contrast: float = 12.0    # marking minus background (channel units)
     ridge_min_support: float = 0.08     # valid samples along the line, fraction of ROI height
     ridge_max_width: float = 0.6        # marking width at most this fraction of the window
-    ridge_max_rms: float = 1.0          # rms of the centres about the fitted line (px)
+    ridge_max_rms: float = 2.0          # rms of the centres about the fitted line (px)
     straight_tol_px: float = 1.0        # keep the near part that a line fits within this
     min_length: float = 0.08            # fraction of the ROI height
 
@@ -115,6 +117,8 @@ class LaneConfig:
     offtrack_gain: float = 1.0
     side_channel: str = "grey"
     side_tophat: float = 0.1            # the boundary is wide in the close side views
+    side_ridge_halfwidth: float = 0.08
+    side_hough_votes: float = 0.3       # a near boundary is long and strong in a side view
 
     # --- fusion and throttle -------------------------------------------------------------------
     both_sides_rule: str = "right"      # seed: when both side values are non-zero, S_Right wins

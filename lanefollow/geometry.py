@@ -139,3 +139,24 @@ def missing_angle_from_width(theta_seen: float, side_seen: str, cfg: LaneConfig,
     lateral = -d_other if side_seen == "left" else d_other
     seg = project_ground_line(lateral, cam, cfg.camera_height_cm / 100.0, cfg.pitch_deg)
     return intercept_angle(seg, w, h, "right" if side_seen == "left" else "left")
+
+
+def lane_width_ratio(left: Segment, right: Segment, cfg: LaneConfig, width: int, height: int,
+                     ) -> float | None:
+    """Ground distance between the two boundaries over the lane width (1 = as expected), both
+    taken at the same image row (so the same distance ahead); None if not measurable."""
+    fx, fy, cx, cy, w0, h0 = camera_of(cfg)
+    sx, sy = width / w0, height / h0
+    cam = (fx * sx, fy * sy, cx * sx, cy * sy, width, height)
+    v = min(left[1], right[1])
+    pts = []
+    for seg in (left, right):
+        x1, y1, x2, y2 = seg
+        if abs(y1 - y2) < 1e-9:
+            return None
+        u = x1 + (v - y1) * (x2 - x1) / (y2 - y1)
+        g = pixel_to_ground(u, v, cam, cfg.camera_height_cm / 100.0, cfg.pitch_deg)
+        if g is None:
+            return None
+        pts.append(g[1])
+    return (pts[0] - pts[1]) / (cfg.lane_width_cm / 100.0)

@@ -25,7 +25,7 @@ from lanefollow.lines import Segment, hough_candidates, segment_x_at
 from lanefollow.preprocess import Preprocessor
 from lanefollow.ridge import fit_marking
 
-MAX_FITS = 3
+MAX_FITS = 2
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,9 @@ class OffTrackDetector:
         self.cfg = replace(cfg, channel=cfg.side_channel, exclude=(), tophat=cfg.side_tophat,
                            angle_narrow=(0.0, 70.0), angle_max=(0.0, 70.0),
                            vertical_band_deg=0.0, vp_band=(-9.0, 9.0),
-                           ridge_min_support=0.15, min_length=0.25)
+                           ridge_min_support=0.15, min_length=0.25, ridge_per_row=0.0,
+                           ridge_halfwidth=cfg.side_ridge_halfwidth,
+                           hough_votes=cfg.side_hough_votes)
         self.pre = Preprocessor(self.cfg, channel=cfg.side_channel, region=self.ros)
         self.gain = cfg.offtrack_gain
         self.sign = 1.0 if camera == "left" else -1.0

@@ -209,6 +209,7 @@ def _pca(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 CHUNK_PX = 24
+MAX_PROFILES = 240  # profiles along one line (longer lines are sampled more sparsely)
 MAX_CHUNKS = 30
 
 
@@ -262,7 +263,12 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float,
         q0 = pts[sel] - m
         t, c = q0 @ u, q0 @ nrm
         span = float(t.max() - t.min())
-        q = abs(float(_polyfit(t, c, 2)[2]))
+        coef = _polyfit(t, c, 2)
+        # only a bend the noise of the centres cannot explain counts: var(q) is about
+        # 180 sigma^2 / (N span^4) for N centres spread evenly over the span
+        sigma = float(np.std(c - _polyval(coef, t)))
+        q_err = math.sqrt(180.0 / max(len(t), 1)) * sigma / max(span, 1.0) ** 2
+        q = max(0.0, abs(float(coef[2])) - 2.0 * q_err)
         allowed = math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
         if span <= allowed * 1.02:
             break
@@ -295,7 +301,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
     hw = max(3.0, cfg.ridge_halfwidth * w_img)
     hw_max = max(hw, cfg.ridge_halfwidth_max * w_img)
     y_h = cfg.horizon * (h_img - 1)
-    n_off = int(min(161, max(25, 2 * round(2 * hw_max) + 1)))
+    n_off = int(min(81, max(25, 2 * round(2 * hw_max) + 1)))
     unit = np.linspace(-1.0, 1.0, n_off)
 
     def offs(y: np.ndarray) -> np.ndarray:
@@ -319,7 +325,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
             return fit
         d = (p1 - p0) / length
         n = np.array([-d[1], d[0]])
-        ts = np.arange(0.0, length, 1.0)
+        ts = np.arange(0.0, length, max(1.0, length / MAX_PROFILES))
         o2 = offs(p0[1] + ts * d[1])
         prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, contrast = _centres(prof, o2, cfg)

@@ -51,7 +51,7 @@ def _tmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _accum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """Sum ``values`` (N×...) into ``n`` bins by ``index`` (faster than ``np.add.at``)."""
     shape = values.shape[1:]
-    flat = values.reshape(len(values), -1)
+    flat = values.reshape(len(values), int(np.prod(shape)))
     out = np.empty((n, flat.shape[1]))
     for c in range(flat.shape[1]):
         out[:, c] = np.bincount(index, weights=flat[:, c], minlength=n)

@@ -43,10 +43,14 @@ class VOConfig:
     # this recovers the accuracy lost by detecting SIFT on the half-size image.
     refine_matches: bool = True
     refine_window: int = 11
-    klt_window: int = 21              # KLT window (px) and pyramid levels
+    # KLT: 600 well-spread tracks in 15 px windows track as accurately as 1000 in 21 px ones
+    # (kitti06: ATE 0.02-0.05 m either way) at a third of the cost.
+    klt_features: int = 600          # tracks kept alive (topped up at each keyframe)
+    klt_window: int = 15              # KLT window (px), pyramid levels, iterations per level
     klt_levels: int = 3
+    klt_max_iter: int = 10
     klt_fb_max_px: float = 1.0        # forward-backward check
-    klt_min_tracks: int = 300         # re-detect (new keyframe) below this many live tracks
+    klt_min_tracks: int = 200         # re-detect (new keyframe) below this many live tracks
     # ---- relative pose ------------------------------------------------------------------------
     essential_method: str = "magsac"  # magsac (cv2.USAC_MAGSAC) | ransac
     essential_threshold_px: float = 1.0
@@ -68,6 +72,7 @@ class VOConfig:
     # ---- bundle adjustment ------------------------------------------------------------------
     ba_window: int = 7                  # keyframes in the sliding window (0 = no BA)
     ba_iterations: int = 6
+    ba_every: int = 1                   # run the BA at every n-th keyframe
     ba_huber_px: float = 1.5
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).

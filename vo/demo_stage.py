@@ -8,8 +8,17 @@ import time
 
 from vo.demo import DemoContext, DemoSection
 
-MAX_FRAMES = 300        # keeps the stage well under 40 s on the shared 2-core machine
+MAX_FRAMES = 300        # at most this many frames ...
 MAX_FRAMES_QUICK = 40
+TIME_BUDGET_S = 30.0    # ... and no more VO time than this (the stage must stay under ~40 s)
+
+
+def _budgeted(frames, seconds: float):
+    t0 = time.perf_counter()
+    for f in frames:
+        if time.perf_counter() - t0 > seconds:
+            return
+        yield f
 
 
 def stage(ctx: DemoContext) -> DemoSection:
@@ -22,7 +31,7 @@ def stage(ctx: DemoContext) -> DemoSection:
     src = open_source(ctx.recording, cam="centre")
     n = min(len(src), MAX_FRAMES_QUICK if ctx.quick else MAX_FRAMES)
     cfg = VOConfig(features="sift", matcher="bf", max_frames=n)
-    res = run_vo(itertools.islice(iter(src), n), src.camera, cfg)
+    res = run_vo(_budgeted(itertools.islice(iter(src), n), TIME_BUDGET_S), src.camera, cfg)
     tr, st = res.trajectory, res.stats
     out = ctx.out / "odometry"
     out.mkdir(parents=True, exist_ok=True)

@@ -57,6 +57,7 @@ class VOStats:
     status: list[str] = field(default_factory=list)
     failed: list[int] = field(default_factory=list)          # frames filled by prediction
     seconds: float = 0.0                                     # processing time, no I/O
+    kf_reasons: list = field(default_factory=list)
     ground_keyframes: int = 0        # keyframes with a ground plane (camera_height given)
     metric_scale: float = float("nan")  # median metres per map unit from the ground plane
 
@@ -96,7 +97,8 @@ class MonocularVO:
                                           cfg.orb_levels)
         self.matcher = None if self.klt_mode else DescriptorMatcher(
             cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)
-        self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px)
+        self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px,
+                              max_iter=cfg.klt_max_iter)
         self.refiner = (KLTTracker(cfg.refine_window, 1, cfg.klt_fb_max_px)
                         if cfg.refine_matches and not self.klt_mode else None)
         self._kf_pyr = None
@@ -235,10 +237,12 @@ class MonocularVO:
         self._remember(frame, T)
         R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
         par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
-        make_kf = (n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1)
-                   or n_seen < cfg.kf_min_points or par > cfg.kf_parallax_px
-                   or frame - kf.frame >= cfg.kf_max_gap
-                   or (self.klt_mode and len(sel) < cfg.klt_min_tracks))
+        why = [n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1),
+               n_seen < cfg.kf_min_points, par > cfg.kf_parallax_px,
+               frame - kf.frame >= cfg.kf_max_gap,
+               self.klt_mode and len(sel) < cfg.klt_min_tracks]
+        self.stats.kf_reasons.append(why)
+        make_kf = any(why)
         if make_kf:
             new = self._new_keyframe(frame, T, ob, image, sel, kf)
             if new is not None:
@@ -399,7 +403,7 @@ class MonocularVO:
         self._remember(frame, T)
         status = "rotation" if rel.kind == "rotation" else "init"
         n_corr = len(ob.kf_i)
-        fading = (n_corr < 3 * cfg.min_inliers or n_corr < 0.3 * len(kf.xy)
+        fading = (n_corr < 3 * cfg.min_inliers
                   or (self.klt_mode and n_corr < cfg.klt_min_tracks))
         if fading:
             # the first keyframe is leaving the view: start again from this frame
@@ -461,7 +465,7 @@ class MonocularVO:
         if self.klt_mode:
             keep_raw, keep_u = ob.raw_cur[sel], ob.p_cur[sel]
             mask = occupancy_mask(image.shape, keep_raw, radius=max(4, self.klt.win[0] // 2))
-            want = cfg.n_features - len(keep_raw)
+            want = cfg.klt_features - len(keep_raw)
             f_raw = (self.extractor.detect(image, mask, n=want).xy if want > 0
                      else np.zeros((0, 2)))
             raw = np.vstack((keep_raw, f_raw))
@@ -539,6 +543,8 @@ def _desc_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
     """Sliding-window bundle adjustment over the last ``ba_window`` keyframes."""
+    if vo.cfg.ba_every > 1 and kf.id % vo.cfg.ba_every:
+        return
     ids = sorted(vo.kfs)[-vo.cfg.ba_window:]
     window = [vo.kfs[i] for i in ids if len(vo.kfs[i].xy)]
     adjust_window(window, vo.map, vo.K, n_fixed=2, iterations=vo.cfg.ba_iterations,

@@ -79,3 +79,15 @@ def test_synthetic_source():
         open_source("synthetic:utrack?bogus=1")
     with pytest.raises(VOError, match="unknown track"):
         open_source("synthetic:moon")
+
+
+def test_committed_sample_reads():
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[2] / "datasets" / "kart_sample"
+    src = open_source(sample)
+    assert len(src) == 20 and src.camera.width == 320
+    assert len(src.groundtruth) == 20 and (sample / "COMPLETE").exists()
+    assert all(e["left"] is not None and e["right"] is not None for e in src.lanes)
+    side = open_source(sample, cam="left")
+    assert next(iter(side)).image.shape == (90, 160, 3)

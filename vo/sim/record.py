@@ -3,8 +3,9 @@
 Resuming: the settings are written to ``recording.json`` first and images are written atomically,
 so an interrupted render leaves a folder without ``COMPLETE`` whose images are all whole.
 Re-running with the same settings continues where it stopped (existing images are kept, the
-ground-truth files are rewritten — they are cheap and deterministic); different settings are an
-error unless ``overwrite=True``, which deletes the old images first.
+ground-truth files are rewritten — they are cheap and deterministic) or, if the folder is
+complete, does nothing; different settings are an error unless ``overwrite=True``, which deletes
+the old images first and renders afresh.
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ def _check_resume(out: Path, meta: dict, overwrite: bool) -> bool:
         old = json.loads(mf.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         old = {}
-    if old.get("settings") == meta["settings"]:
+    if old.get("settings") == meta["settings"] and not overwrite:
         return (out / "COMPLETE").exists()
     if not overwrite:
         raise VOError("output folder holds a recording with other settings (use --overwrite "

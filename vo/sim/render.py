@@ -84,7 +84,7 @@ class CameraRenderer:
         self.bin_col_min, self.bin_col_max = self.bin_col_min[idx], self.bin_col_max[idx]
         self.t_row_max = t.max(axis=1)
         self.t_row_min = t.min(axis=1)
-        self.tw = (self.t / WALL_RES).astype(np.float32)
+        self.tw_neg = (-self.t / WALL_RES).astype(np.float32)
         # ground bands by distance (footprint from the row's middle pixel at the mount height)
         h = spec.z
         tm = t[:, W // 2]
@@ -189,19 +189,26 @@ class CameraRenderer:
         # ---- walls and sky
         if wall_end > 0:
             e = wall_end
-            rc = cv2.remap(table[..., :2].copy(), self.bin_map[:e], None, cv2.INTER_LINEAR,
+            # one remap spreads (atlas column, distance) to the pixels; the distance channel is
+            # then turned in place into the atlas row of height z = h + r t, and the result is
+            # used directly as a two-channel map
+            tab = np.ascontiguousarray(table[..., 1::-1])
+            rc = cv2.remap(tab, self.bin_map[:e], None, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
-            my = np.multiply(rc[..., 0], self.tw[:e])
-            np.subtract((ZMAX - h) / WALL_RES, my, out=my)
-            mx = np.ascontiguousarray(rc[..., 1])
+            my = rc[..., 1]
+            np.multiply(my, self.tw_neg[:e], out=my)
+            my += (ZMAX - h) / WALL_RES
             sky = tuple(float(x) for x in world.sky)
-            wall = cv2.remap(world.wall_atlas, mx, my, cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=sky)
             if g_start < e:
                 s0 = g_start
                 gmask = (my[s0:] > self.atlas_rows - 0.5).astype(np.uint8)
-                cv2.copyTo(out[s0:e], gmask, wall[s0:])
-            out[:e] = wall
+                ground = out[s0:e].copy()
+                cv2.remap(world.wall_atlas, rc, None, cv2.INTER_LINEAR, dst=out[:e],
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=sky)
+                cv2.copyTo(ground, gmask, out[s0:e])
+            else:
+                cv2.remap(world.wall_atlas, rc, None, cv2.INTER_LINEAR, dst=out[:e],
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=sky)
         self._props(out, C, yaw, h)
         return out
 

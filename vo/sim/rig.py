@@ -100,14 +100,14 @@ PRESETS: dict[str, dict] = {
     # 1:8 kart, seed study: 848x480, centre camera 19 cm above the ground
     "kart": {
         "centre": dict(w=848, h=480, f=560.0, x=0.20, y=0.0, z=0.19, yaw=0.0, pitch=3.0),
-        "left": dict(w=424, h=240, f=240.0, x=0.10, y=0.08, z=0.17, yaw=65.0, pitch=26.0),
-        "right": dict(w=424, h=240, f=240.0, x=0.10, y=-0.08, z=0.17, yaw=-65.0, pitch=26.0),
+        "left": dict(w=424, h=240, f=240.0, x=0.10, y=0.08, z=0.17, yaw=70.0, pitch=32.0),
+        "right": dict(w=424, h=240, f=240.0, x=0.10, y=-0.08, z=0.17, yaw=-70.0, pitch=32.0),
     },
     # full-size SDC go-kart: camera 60 cm above the ground
     "gokart": {
         "centre": dict(w=848, h=480, f=560.0, x=0.60, y=0.0, z=0.60, yaw=0.0, pitch=6.0),
-        "left": dict(w=424, h=240, f=240.0, x=0.30, y=0.45, z=0.55, yaw=70.0, pitch=40.0),
-        "right": dict(w=424, h=240, f=240.0, x=0.30, y=-0.45, z=0.55, yaw=-70.0, pitch=40.0),
+        "left": dict(w=424, h=240, f=240.0, x=0.30, y=0.45, z=0.55, yaw=80.0, pitch=55.0),
+        "right": dict(w=424, h=240, f=240.0, x=0.30, y=-0.45, z=0.55, yaw=-80.0, pitch=55.0),
     },
 }
 

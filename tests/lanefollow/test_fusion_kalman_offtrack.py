@@ -1,0 +1,69 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from lanefollow.boundaries import LaneBoundaries
+from lanefollow.config import load_config
+from lanefollow.fusion import Fusion, side_priority
+from lanefollow.geometry import clip_to_image, lane_lines
+from lanefollow.kalman import BoundaryTracker
+from lanefollow.offtrack import OffTrackDetector
+
+CFG = load_config("kart")
+
+
+def test_side_priorities():
+    assert side_priority(0.0, 0.0, "right") is None
+    assert side_priority(-0.4, 0.0, "right")[0] == -0.4
+    assert side_priority(0.0, 0.6, "right")[0] == 0.6
+    assert side_priority(-0.9, 0.2, "right")[0] == 0.2      # the seed's rule: S_Right wins
+    assert side_priority(-0.9, 0.2, "left")[0] == -0.9
+    assert side_priority(-0.9, 0.2, "larger")[0] == -0.9
+    assert side_priority(-0.9, 0.2, "cancel")[0] == pytest.approx(-0.7)
+    f = Fusion(CFG)
+    c = f(0.1, "centre says", s_left=0.0, s_right=0.5)
+    assert (c.steer, c.source) == (0.5, "offtrack-left") and c.throttle == CFG.throttle_turn
+    c = f(0.05, "centre says")
+    assert (c.steer, c.source, c.reason) == (0.05, "centre", "centre says")
+    assert c.throttle == CFG.throttle_straight
+    assert f(0.6, "turn").throttle == CFG.throttle_turn        # slower in turns
+
+
+def test_kalman_bridges_dropped_frames_and_gives_up():
+    W, H = CFG.width, CFG.height
+    tr = BoundaryTracker(CFG)
+    segs = [[clip_to_image(s, W, H, 250) for s in lane_lines(CFG, off)]
+            for off in np.linspace(0, 10, 30)]
+    for left, right in segs[:20]:
+        out = tr.update(LaneBoundaries(left, right), W, H)
+    assert out.left is not None
+    for k, (left, _) in enumerate(segs[20:20 + CFG.kalman_bridge]):
+        out = tr.update(LaneBoundaries(left, None), W, H)  # right lost
+        assert out.right is not None and "bridged" in out.reason
+        truth = segs[20 + k][1]
+        from lanefollow.evaluate import mapd
+
+        assert mapd(truth, out.right) < (1.5 if k < 3 else 4.0)  # drift: velocity damped
+    out = tr.update(LaneBoundaries(segs[-1][0], None), W, H)
+    assert out.right is None and "lost" in out.reason
+
+
+def _side_image(row: float, tilt: float = 0.1) -> np.ndarray:
+    img = np.full((240, 424, 3), (70, 70, 160), np.uint8)  # red-ish surface (BGR)
+    p1 = (0, int(round((row - tilt * 212) * 16)))
+    p2 = (423 * 16, int(round((row + tilt * 212) * 16)))
+    cv2.line(img, p1, p2, (230, 230, 230), 14, cv2.LINE_AA, shift=4)
+    return img
+
+
+def test_offtrack_closeness_grows_as_the_line_comes_down():
+    det = OffTrackDetector(CFG, "left")
+    far = det.read(_side_image(60))       # kart on the lane centre: line above the ROS
+    assert far.value == 0.0 and far.line is None
+    vals = [det.read(_side_image(r)).value for r in (130, 170, 215)]
+    assert 0 < vals[0] < vals[1] < vals[2] <= 1.0
+    right = OffTrackDetector(CFG, "right").read(_side_image(170))
+    assert right.value == pytest.approx(-vals[1], abs=0.05)  # S_Left is negative
+    assert OffTrackDetector(CFG, "left").read(None).value == 0.0
