@@ -102,9 +102,13 @@ def main(argv: list[str] | None = None) -> int:
             ("whole 3-camera decision", t_all)]
     for name, t in rows:
         print(f"{name:46s} {t:7.2f} {t / t_bare:7.2f}")
+    ref = 9.5  # ms of the bare primitives on an unloaded core of this machine (the brief)
+    print(f"scaled to the reference machine (bare = {ref} ms): whole decision "
+          f"~{t_all * ref / t_bare:.1f} ms; target <= 12 ms: "
+          f"{'met' if t_all * ref / t_bare <= 12.0 else 'NOT met'} (the ratio is what this run "
+          f"measures; other jobs on the machine inflate both)")
     print(f"whole decision per frame: median {statistics.median(per):.2f} ms, "
-          f"p90 {np.percentile(per, 90):.2f} ms, max {max(per):.2f} ms; target <= 12 ms: "
-          f"{'met' if t_all <= 12.0 else 'NOT met'}")
+          f"p90 {np.percentile(per, 90):.2f} ms, max {max(per):.2f} ms (absolute, this run)")
     return 0
 
 

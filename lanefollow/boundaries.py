@@ -13,7 +13,7 @@ strongest of them, averaged with its near-duplicates, seeds the marking fit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from lanefollow.preprocess import Prepared, Preprocessor
 from lanefollow.ridge import MarkingFit, fit_marking
 
 MIN_IMAGE_SIDE = 16
-MAX_FITS = 8  # marking fits tried per side before giving up
+MAX_FITS = 12  # marking fits tried per side before giving up
 
 
 @dataclass(frozen=True)
@@ -104,25 +104,35 @@ class LaneDetector:
     def __init__(self, cfg: LaneConfig) -> None:
         self.cfg = cfg
         self.pre = Preprocessor(cfg)
+        # a line seen in the previous frame needs less support to be accepted again (shrinking
+        # pieces of a boundary leaving the view in a bend)
+        self.cfg_prior = replace(cfg, ridge_min_support=0.5 * cfg.ridge_min_support,
+                                 min_length=0.5 * cfg.min_length)
 
-    def detect(self, image: np.ndarray | None) -> LaneBoundaries:
+    def detect(self, image: np.ndarray | None, prior: LaneBoundaries | None = None,
+               ) -> LaneBoundaries:
+        """Boundaries of ``image``. ``prior`` (the previous frame's boundaries, for image
+        sequences) is tried as a candidate for a side the search finds nothing on."""
         bad = check_image(image)
         if bad:
             return LaneBoundaries(None, None, 0.0, bad)
         assert image is not None
         prep = self.pre.run(image)
-        return self.detect_prepared(prep)
+        return self.detect_prepared(prep, prior)
 
-    def detect_prepared(self, prep: Prepared) -> LaneBoundaries:
+    def detect_prepared(self, prep: Prepared, prior: LaneBoundaries | None = None,
+                        ) -> LaneBoundaries:
         cfg = self.cfg
         width, height = prep.image_size
         cands = hough_candidates(prep, cfg)
-        if len(cands) == 0:
-            return LaneBoundaries(None, None, 0.0, "no lines")
-        sides = side_of(cands, width, cfg)
+        sides = side_of(cands, width, cfg) if len(cands) else np.zeros(0, int)
         results = {}
         for side, name in ((1, "left"), (-1, "right")):
-            results[name] = self._side(prep, cands.take(np.flatnonzero(sides == side)), side)
+            res = self._side(prep, cands.take(np.flatnonzero(sides == side)), side)
+            seg = None if prior is None else (prior.left if side > 0 else prior.right)
+            if res.fit is None and seg is not None:
+                res = self._from_prior(prep, seg, name) or res
+            results[name] = res
         left, right = results["left"].fit, results["right"].fit
         if left is not None and right is not None:
             y = prep.y0 + prep.marks.shape[0] - 1.0
@@ -208,6 +218,20 @@ class LaneDetector:
         if fits == 0:
             return SideResult(None, "slope/intercept thresholds removed all")
         return SideResult(None, f"no marking along {fits} candidate lines")
+
+    def _from_prior(self, prep: Prepared, seg: Segment, name: str) -> SideResult | None:
+        x1, y1, x2, y2 = seg
+        if y1 - y2 < 1e-6:
+            return None
+        angle = math.atan2(x2 - x1, y1 - y2)
+        y_ref = prep.y0 + prep.marks.shape[0] - 1.0
+        x_ref = x1 - (y_ref - y1) * math.tan(angle)
+        fit = fit_marking(prep, angle, x_ref, y_ref, self.cfg_prior)
+        width, height = prep.image_size
+        if fit is None or not self._plausible(fit.segment, width, height, name):
+            return None
+        return SideResult(fit, f"found along the previous frame's line, marking fit on "
+                               f"{fit.support} profiles")
 
     def _plausible(self, seg: Segment, width: int, height: int, name: str) -> bool:
         """The fitted segment still passes the slope-sign, angle and vanishing-point tests."""

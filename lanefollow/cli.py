@@ -15,6 +15,7 @@ from lanefollow import LaneError
 from lanefollow.config import LaneConfig, load_config, parse_set, preset_names
 from lanefollow.evaluate import DEFAULT_THRESHOLD_PX, evaluate, ideal_steer, load_labels
 from lanefollow.files import (
+    IMAGE_EXT,
     Annotator,
     detections_json,
     entry,
@@ -65,13 +66,18 @@ def cmd_detect(argv: list[str]) -> int:
     apply_common(args)
     cfg = _config(args)
     items, total, _ = iter_items(args.source, args.cam, args.max_frames)
+    # a video or a recording is a sequence: the previous frame's lines help the next one
+    sequence = Path(args.source).suffix.lower() not in (".json",) and not (
+        Path(args.source).is_file() and Path(args.source).suffix.lower() in IMAGE_EXT)
     det = LaneDetector(cfg)
+    prev = None
     ann = Annotator(args.annotate) if args.annotate else None
     out = []
     n_found = [0, 0, 0]
     try:
         for it in progress(items, total, "detect"):
-            b = det.detect(it.image)
+            b = det.detect(it.image, prev if sequence else None)
+            prev = b if b.count else None
             n_found[b.count] += 1
             out.append(entry(it.key, it.image, b))
             if ann is not None:
@@ -246,6 +252,10 @@ def cmd_steer(argv: list[str]) -> int:
         err = s["derived"] - s["ideal"]
         a, c = agreement(s["derived"], s["ideal"], 0.05)
         print(f"vs ideal steer: MAE {np.mean(np.abs(err)):.3f}, correlation {c:.3f}")
+    if "lateral_offset_cm" in s:
+        _, c = agreement(s["derived"], -s["lateral_offset_cm"], 5.0)
+        print(f"vs ground-truth lateral offset: correlation of the steer with -offset {c:.3f} "
+              f"(positive = it steers back towards the lane centre)")
     if args.csv:
         keys = list(s)
         lines = [",".join(keys)] + [",".join(f"{s[k][i]:.5g}" for k in keys) for i in range(n)]

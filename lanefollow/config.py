@@ -115,10 +115,12 @@ class LaneConfig:
     ros_inner_left: str = "bottom"      # side of the left camera's ROS nearest the kart
     ros_inner_right: str = "bottom"
     offtrack_gain: float = 1.0
-    side_channel: str = "grey"
-    side_tophat: float = 0.1            # the boundary is wide in the close side views
-    side_ridge_halfwidth: float = 0.08
-    side_hough_votes: float = 0.3       # a near boundary is long and strong in a side view
+    side_channel: str = "white"
+    side_tophat: float = 0.0            # the boundary fills much of a close side view
+    side_ridge_halfwidth: float = 0.4   # of the ROS extent across the boundary
+    side_blur_ksize: int = 9            # close-ups: the surface texture is coarse
+    side_canny: tuple[float, float] = (20.0, 60.0)  # ... and the boundary's edges soft
+    side_hough_votes: float = 0.15      # of the ROS length along the boundary
 
     # --- fusion and throttle -------------------------------------------------------------------
     both_sides_rule: str = "right"      # seed: when both side values are non-zero, S_Right wins

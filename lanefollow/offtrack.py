@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from lanefollow.boundaries import check_image
-from lanefollow.config import LaneConfig, Rect
+from lanefollow.config import LaneConfig
 from lanefollow.lines import Segment, hough_candidates, segment_x_at
 from lanefollow.preprocess import Preprocessor
 from lanefollow.ridge import fit_marking
@@ -36,10 +36,6 @@ class SideReading:
     reason: str
 
 
-def _transpose_rect(r: Rect) -> Rect:
-    return (r[1], r[0], r[3], r[2])
-
-
 class OffTrackDetector:
     """One side camera: ``camera`` is "left" (gives S_Right) or "right" (gives S_Left)."""
 
@@ -47,18 +43,19 @@ class OffTrackDetector:
         if camera not in ("left", "right"):
             raise ValueError("camera must be 'left' or 'right'")
         self.camera = camera
-        ros = cfg.ros_left if camera == "left" else cfg.ros_right
+        self.ros = cfg.ros_left if camera == "left" else cfg.ros_right
         inner = cfg.ros_inner_left if camera == "left" else cfg.ros_inner_right
         self.transposed = inner in ("top", "bottom")
-        self.ros = _transpose_rect(ros) if self.transposed else ros
+        # after the transpose, the ROS's bottom is its right side and its top its left side
         self.inner = {"top": "left", "bottom": "right"}.get(inner, inner)
         self.cfg = replace(cfg, channel=cfg.side_channel, exclude=(), tophat=cfg.side_tophat,
                            angle_narrow=(0.0, 70.0), angle_max=(0.0, 70.0),
-                           vertical_band_deg=0.0, vp_band=(-9.0, 9.0),
-                           ridge_min_support=0.15, min_length=0.25, ridge_per_row=0.0,
-                           ridge_halfwidth=cfg.side_ridge_halfwidth,
-                           hough_votes=cfg.side_hough_votes)
-        self.pre = Preprocessor(self.cfg, channel=cfg.side_channel, region=self.ros)
+                           vertical_band_deg=0.0, vp_band=(-9.0, 9.0), roi_top=0.0,
+                           roi_bottom=1.0, ridge_min_support=0.15, min_length=0.25,
+                           ridge_per_row=0.0, ridge_halfwidth=cfg.side_ridge_halfwidth,
+                           hough_votes=cfg.side_hough_votes, blur_ksize=cfg.side_blur_ksize,
+                           canny_low=cfg.side_canny[0], canny_high=cfg.side_canny[1])
+        self.pre = Preprocessor(self.cfg, channel=cfg.side_channel)
         self.gain = cfg.offtrack_gain
         self.sign = 1.0 if camera == "left" else -1.0
 
@@ -67,14 +64,20 @@ class OffTrackDetector:
         if bad:
             return SideReading(0.0, 0.0, None, bad)
         assert image is not None
-        img = cv2.transpose(image) if self.transposed else image
+        h, w = image.shape[:2]
+        fx0, fy0, fx1, fy1 = self.ros
+        x0, y0 = int(round(fx0 * w)), int(round(fy0 * h))
+        x1, y1 = max(x0 + 16, int(round(fx1 * w))), max(y0 + 16, int(round(fy1 * h)))
+        crop = image[y0:min(y1, h), x0:min(x1, w)]
+        if crop.shape[0] < 16 or crop.shape[1] < 16:
+            return SideReading(0.0, 0.0, None, "region of search outside the image")
+        img = cv2.transpose(crop) if self.transposed else crop  # only the ROS is processed
         prep = self.pre.run(img)
         cands = hough_candidates(prep, self.cfg)
         if len(cands) == 0:
             return SideReading(0.0, 0.0, None, "no line in the region of search")
-        h, w = img.shape[:2]
-        x0, x1 = self.ros[0] * w, self.ros[2] * w
-        y_mid = 0.5 * (self.ros[1] + self.ros[3]) * h
+        ih, iw = img.shape[:2]
+        y_mid = 0.5 * (ih - 1)
         best: tuple[float, Segment] | None = None
         for i in np.argsort(-cands.weight, kind="stable")[:MAX_FITS]:
             fit = fit_marking(prep, float(cands.angle[i]), float(cands.x_ref[i]), cands.y_ref,
@@ -84,16 +87,16 @@ class OffTrackDetector:
             x = segment_x_at(fit.segment, y_mid)
             if not math.isfinite(x):
                 continue
-            c = (x - x0) / max(x1 - x0, 1.0)
+            c = x / max(iw - 1.0, 1.0)
             c = c if self.inner == "right" else 1.0 - c
             c = min(1.0, max(0.0, c))
             if best is None or c > best[0]:
                 best = (c, fit.segment)
         if best is None:
             return SideReading(0.0, 0.0, None, "no marking in the region of search")
-        c, seg = best
-        if self.transposed:
-            seg = (seg[1], seg[0], seg[3], seg[2])
+        c, (a, b, p, q) = best
+        seg = ((x0 + b, y0 + a, x0 + q, y0 + p) if self.transposed
+               else (x0 + a, y0 + b, x0 + p, y0 + q))
         value = self.sign * min(1.0, self.gain * c)
         return SideReading(value, c, seg, f"boundary in the {self.camera} camera, closeness "
                                           f"{c:.2f}")

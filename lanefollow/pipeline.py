@@ -44,6 +44,7 @@ class LanePipeline:
         self.side = {"left": OffTrackDetector(cfg, "left"),
                      "right": OffTrackDetector(cfg, "right")}
         self.fusion = Fusion(cfg)
+        self.prior: LaneBoundaries | None = None
 
     def _centre(self, image: np.ndarray | None) -> LaneBoundaries:
         bad = check_image(image)
@@ -54,7 +55,7 @@ class LanePipeline:
         if bad:
             return LaneBoundaries(None, None, 0.0, bad)
         try:
-            return self.detector.detect(image)
+            return self.detector.detect(image, self.prior)
         except Exception as e:  # the loop must go on; log it and treat as no boundary
             log.exception("lane detection failed")
             return LaneBoundaries(None, None, 0.0, f"detector error: {e}")
@@ -76,6 +77,7 @@ class LanePipeline:
                 and not check_image(centre)):
             h, w = centre.shape[:2]
         tracked = self.tracker.update(det, w, h) if self.tracker is not None else det
+        self.prior = tracked if tracked.count else None
         value, why = self.steer(tracked, w, h)
         sl = self._side("left", left, sides and left is not None)
         sr = self._side("right", right, sides and right is not None)

@@ -5,7 +5,10 @@ it, profiles of the marking channel are sampled perpendicular to the line; in ea
 marking centre is the midpoint of the two half-height crossings around the peak (a bright band
 with darker floor on BOTH sides, so plain step edges such as a desk or kerb are rejected). A
 robust straight line through those centres, trimmed from the far end until it is straight within
-``straight_tol_px``, is the boundary segment.
+``straight_tol_px``, is the boundary segment. In a bend the Hough line is often the tangent of the
+far part, so the marking is first followed down to its near end in short chunks along its local
+tangent. The profile window widens with the distance below the horizon (``ridge_per_row``): a
+marking near the kart is many times wider than one near the horizon.
 """
 
 from __future__ import annotations
@@ -172,26 +175,6 @@ def _robust_line(t: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return coef, keep
 
 
-def _straight_range(t: np.ndarray, c: np.ndarray, tol: float, min_span: float) -> np.ndarray:
-    """Mask of the samples kept after trimming the far end until the centres are straight.
-
-    For centres on a parabola with second coefficient q over a span L, the best straight line
-    misses them by up to |q| L^2 / 6 (at the ends), so the span allowed by ``tol`` is
-    sqrt(6 tol / |q|); a few rounds settle it when the bend is not a parabola."""
-    t_lo, t_hi = float(t.min()), float(t.max())
-    for _ in range(6):
-        sel = t <= t_hi
-        span = t_hi - t_lo
-        if sel.sum() < 6 or span < min_span:
-            break
-        q = abs(float(_polyfit(t[sel], c[sel], 2)[2]))
-        allowed = math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
-        if span <= allowed * 1.02:
-            break
-        t_hi = t_lo + max(min(allowed, 0.9 * span), 0.5 * span)
-    return t <= t_hi
-
-
 def _inside(p: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
     return (p[:, 0] >= box[0]) & (p[:, 0] <= box[2]) & (p[:, 1] >= box[1]) & (p[:, 1] <= box[3])
 
@@ -251,8 +234,12 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
 def _near_straight(pts: np.ndarray, tol: float, min_len: float,
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """The near part (from ``pts[0]``) that a straight line fits within ``tol`` px: (inlier
-    points, line point, direction up, normal) or None. Same bend rule as :func:`_straight_range`
-    but in the frame of the part kept, recomputed each round."""
+    points, line point, direction up, normal) or None.
+
+    For centres on a parabola with second coefficient q over a span L, the best straight line
+    misses them by up to |q| L^2 / 6 (at the ends), so the span allowed by ``tol`` is
+    sqrt(6 tol / |q|); the far end is trimmed to it, in the frame of the part kept (recomputed
+    each round). Only the part of q that the centres' noise cannot explain counts."""
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
     s_hi = float(arc[-1])
     for _ in range(8):

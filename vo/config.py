@@ -43,14 +43,15 @@ class VOConfig:
     # this recovers the accuracy lost by detecting SIFT on the half-size image.
     refine_matches: bool = True
     refine_window: int = 11
-    # KLT: 600 well-spread tracks in 15 px windows track as accurately as 1000 in 21 px ones
-    # (kitti06: ATE 0.02-0.05 m either way) at a third of the cost.
-    klt_features: int = 600          # tracks kept alive (topped up at each keyframe)
-    klt_window: int = 15              # KLT window (px), pyramid levels, iterations per level
+    # KLT tracks kept alive (topped up at each keyframe). 600 tracks (or 15 px windows, or 10 LK
+    # iterations) cost ~40 % less but lose too many tracks on the blurred TUM frames and on the
+    # 3.6 m KITTI steps (rotation error per 10 frames 1.3 -> 2.3 deg on tum_fr1_rpy).
+    klt_features: int = 1000
+    klt_window: int = 21              # KLT window (px), pyramid levels, iterations per level
     klt_levels: int = 3
-    klt_max_iter: int = 10
+    klt_max_iter: int = 30
     klt_fb_max_px: float = 1.0        # forward-backward check
-    klt_min_tracks: int = 200         # re-detect (new keyframe) below this many live tracks
+    klt_min_tracks: int = 300         # re-detect (new keyframe) below this many live tracks
     # ---- relative pose ------------------------------------------------------------------------
     essential_method: str = "magsac"  # magsac (cv2.USAC_MAGSAC) | ransac
     essential_threshold_px: float = 1.0

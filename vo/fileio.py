@@ -11,6 +11,9 @@ from typing import Any
 
 import numpy as np
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 def _atomic(path: str | Path, write: Callable[[str], None], suffix: str = ".tmp") -> Path:
     p = Path(path)
@@ -19,6 +22,7 @@ def _atomic(path: str | Path, write: Callable[[str], None], suffix: str = ".tmp"
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -6,32 +6,61 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lanefollow.boundaries import LaneDetector
 from lanefollow.config import load_config
 from lanefollow.evaluate import evaluate, lateral_deviation_cm, load_labels
 from lanefollow.files import iter_items, read_lateral
+from lanefollow.steer import intercept_angle_steer, vanishing_point_steer
 
 
 def _evaluate(rec: Path):
-    det = LaneDetector(load_config("kart"))
+    cfg = load_config("kart")
+    det = LaneDetector(cfg)
     labels, _ = load_labels(rec / "groundtruth" / "lanes_centre.json")
     items, _, _ = iter_items(rec, "centre")
-    dets, devs = {}, []
+    dets, devs, steers = {}, [], []
     lat = read_lateral(rec)
+    prev = None
     for it in items:
-        b = det.detect(it.image)
+        b = det.detect(it.image, prev)  # a sequence: the previous frame's lines as a prior
+        prev = b if b.count else None
         dets[it.key] = b.to_json()
+        if b.count == 2 and lat is not None:
+            ia, _ = intercept_angle_steer(b, 848, 480, cfg.s_max_deg)
+            vp, _ = vanishing_point_steer(b, 848, 480, cfg.s_max_deg)
+            steers.append((ia, vp, lat["lateral_offset_cm"][it.index]))
         dv = lateral_deviation_cm(b.left, b.right, 848, 480, 120.0)
         if dv is not None and lat is not None:
-            straight = abs(lat["curvature_1pm"][it.index]) < 1e-3
+            straight = (abs(lat["curvature_1pm"][it.index]) < 1e-3
+                        and abs(lat["heading_error_deg"][it.index]) < 1.0)
             devs.append((abs(dv - lat["lateral_offset_cm"][it.index]), straight))
-    return evaluate(labels, dets), devs
+    return evaluate(labels, dets), devs, steers
 
 
-def test_rendered_detection_f1_mapd(eval_recordings):
-    results = [_evaluate(r) for r in eval_recordings]
+@pytest.fixture(scope="module")
+def rendered(eval_recordings):
+    return {r.name: _evaluate(r) for r in eval_recordings}
+
+
+def test_intercept_steer_corrects_the_offset_vanishing_point_does_not(rendered):
+    """The seed study's finding on rendered frames: the ccw lap has the kart alternating ~35 cm
+    off the lane centre (heading along the lane between the changes)."""
+    _, _, steers = rendered["lanefollow-eval-ccw-edge-default"]
+    ia, vp, off = (np.array(v) for v in zip(*steers, strict=True))
+    c_ia = np.corrcoef(ia, -off)[0, 1]
+    c_vp = np.corrcoef(vp, -off)[0, 1]
+    print(f"correlation with -offset over {len(off)} frames: intercept {c_ia:.3f}, "
+          f"vanishing point {c_vp:.3f}")
+    assert c_ia >= 0.95 and c_vp <= 0.5  # measured 0.99 and 0.28 (on another lap)
+    far = np.abs(off) >= 30
+    assert np.mean(np.sign(ia[far]) == -np.sign(off[far])) >= 0.95
+
+
+def test_rendered_detection_f1_mapd(rendered):
+    results = [(r, d) for r, d, _ in rendered.values()]
     tp = sum(r.images.tp for r, _ in results)
     fp = sum(r.images.fp for r, _ in results)
     fn = sum(r.images.fn for r, _ in results)
@@ -48,21 +77,21 @@ def test_rendered_detection_f1_mapd(eval_recordings):
         print(r.table())
     print(f"{n} frames: TP {tp} FP {fp} FN {fn}; F1 {f1:.4f}, MAPD {mapd:.3f} px, lateral "
           f"deviation MAE {dev_mae:.2f} cm over {len(devs)} frames ({dev_straight:.2f} cm on the "
-          f"{len(straight)} straight ones)")
+          f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
     assert fp == 0 and precision == 1.0
-    assert f1 >= 0.94          # measured 0.951 (target 0.99 not reached: see the report)
+    assert f1 >= 0.945         # measured 0.956 (target 0.99 not reached: see the report)
     assert mapd <= 0.75        # measured 0.66 px (target <= 1.0 px)
-    # the seed's image-bottom estimate: exact on straights, biased in bends (the kart's heading
-    # differs from the lane's and the lines are extrapolated to the bottom row)
+    # the seed's image-bottom estimate is exact only on a straight with the kart heading along
+    # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's
+    # reference point) by 0.6 m x tan(error), e.g. 10 cm at 10 degrees on the zig-zag
     assert dev_straight <= 2.0
     assert dev_mae <= 7.0
 
 
 def test_demo_stage_quick(quick_recording, tmp_path):
-    from vo.demo import DemoContext
-
     from lanefollow.demo_stage import stage
+    from vo.demo import DemoContext
 
     sec = stage(DemoContext(recording=quick_recording, out=tmp_path, quick=True))
     assert sec.ok, sec.markdown
@@ -70,14 +99,18 @@ def test_demo_stage_quick(quick_recording, tmp_path):
     assert all(Path(f).is_file() for f in sec.figures)
 
 
-def test_stress_set_if_cached():
+@pytest.mark.slow
+def test_stress_set():
     """Harsh nuisances (very worn and weak lines, motion blur, strong glare and vibration):
-    beyond the operating domain; only a loose guard, and only when already rendered."""
-    from vo.demo import cache_dir
+    beyond the operating domain; a loose guard, opt-in (KARTVO_STRESS=1) to keep the suite
+    short."""
+    import os
 
-    rec = cache_dir() / "lanefollow-eval-cw-zigzag-harsh"
-    if not (rec / "COMPLETE").exists():
-        pytest.skip("stress recording not rendered (tests/lanefollow/conftest.py)")
-    r, _ = _evaluate(rec)
+    from tests.lanefollow.conftest import render_eval_recording
+
+    if not os.environ.get("KARTVO_STRESS"):
+        pytest.skip("set KARTVO_STRESS=1 to run the harsh-nuisance stress set")
+    rec = render_eval_recording("cw-zigzag-harsh")
+    r, _, _ = _evaluate(rec)
     print(r.table())
     assert r.images.fp == 0 and r.images.f1 >= 0.6   # measured ~0.8, MAPD ~1.3 px

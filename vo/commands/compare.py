@@ -13,10 +13,13 @@ import io
 import math
 from pathlib import Path
 
+from vo.camera import PinholeCamera
 from vo.cliutil import apply_common, make_parser, progress
 from vo.commands.odometry import add_vo_options, frames_of, load_config, open_from_args
+from vo.config import VOConfig
 from vo.errors import VOError
 from vo.fileio import atomic_write_text
+from vo.trajectory import Trajectory
 
 VARIANTS: list[tuple[str, str, float | None]] = [
     ("orb", "bf", None), ("orb", "flann", None), ("orb", "klt", None),
@@ -34,7 +37,9 @@ def variant_name(features: str, matcher: str, ratio: float | None) -> str:
     return f"{features}+{matcher}" + (f" ratio {ratio:g}" if ratio is not None else "")
 
 
-def run_variants(frames: list, camera, base_cfg, gt, variants=VARIANTS, show_progress=True):
+def run_variants(frames: list, camera: PinholeCamera, base_cfg: VOConfig,
+                 gt: Trajectory | None, variants: list[tuple[str, str, float | None]] = VARIANTS,
+                 show_progress: bool = True) -> tuple[list[dict], dict[str, Trajectory]]:
     """(rows, aligned trajectories by name) for each variant on ``frames``."""
     import numpy as np
 

@@ -11,10 +11,16 @@ from __future__ import annotations
 import argparse
 import itertools
 import logging
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from vo.cliutil import apply_common, make_parser, progress
 from vo.errors import VOError
+
+if TYPE_CHECKING:
+    from vo.config import VOConfig
+    from vo.sources import Frame, FrameSource
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +40,7 @@ def add_vo_options(p: argparse.ArgumentParser) -> None:
                         "(KITTI 1.65, the kart 0.19)")
 
 
-def load_config(args: argparse.Namespace, **overrides):
+def load_config(args: argparse.Namespace, **overrides: object) -> VOConfig:
     from vo.config import VOConfig
 
     mf = getattr(args, "max_frames", None)
@@ -45,7 +51,7 @@ def load_config(args: argparse.Namespace, **overrides):
                        camera_height=getattr(args, "camera_height", None), **overrides)
 
 
-def open_from_args(args: argparse.Namespace):
+def open_from_args(args: argparse.Namespace) -> FrameSource:
     from vo.sources import detect_source_type, open_source
 
     kind = args.source_type or detect_source_type(args.source)
@@ -58,7 +64,7 @@ def open_from_args(args: argparse.Namespace):
     return open_source(args.source, kind, camera=args.calib, **kw)
 
 
-def frames_of(src, max_frames: int | None):
+def frames_of(src: FrameSource, max_frames: int | None) -> tuple[Iterator[Frame], int]:
     n = len(src)
     if max_frames is not None:
         n = min(n, max_frames)

@@ -44,6 +44,30 @@ def _bands(levels: np.ndarray, valid: np.ndarray) -> list[tuple[int, int, int]]:
     return out
 
 
+def _R_OPT0_YAW(yaw_deg: float) -> np.ndarray:  # noqa: N802
+    """Camera → body rotation of an upright camera (no pitch, no roll) yawed by ``yaw_deg``."""
+    from vo.sim.rig import _R_BODY_OPT0
+
+    return rot_z(np.radians(yaw_deg)) @ _R_BODY_OPT0
+
+
+def _bounding_camera(c: PinholeCamera, R_mount: np.ndarray, R_can: np.ndarray, margin: int
+                     ) -> PinholeCamera:
+    """The upright canonical camera (focal lengths of ``c``) whose image holds every ray of
+    ``c`` mounted at ``R_mount``, plus ``margin`` px all round (for the vibration)."""
+    u = np.concatenate((np.arange(c.width), np.full(c.height, c.width - 1), np.arange(c.width),
+                        np.zeros(c.height))).astype(np.float64)
+    v = np.concatenate((np.zeros(c.width), np.arange(c.height), np.full(c.width, c.height - 1),
+                        np.arange(c.height))).astype(np.float64)
+    rays = np.column_stack(((u - c.cx) / c.fx, (v - c.cy) / c.fy, np.ones_like(u)))
+    rc = rays @ (R_can.T @ R_mount).T
+    x = c.fx * rc[:, 0] / rc[:, 2]
+    y = c.fy * rc[:, 1] / rc[:, 2]
+    x0, x1 = np.floor(x.min()) - margin - 1, np.ceil(x.max()) + margin + 1
+    y0, y1 = np.floor(y.min()) - margin - 1, np.ceil(y.max()) + margin + 1
+    return PinholeCamera(c.fx, c.fy, -x0, -y0, int(x1 - x0) + 1, int(y1 - y0) + 1)
+
+
 class CameraRenderer:
     """Renders one camera of the rig. ``margin`` px are added around the canonical view so the
     vibration warp never looks outside it."""
@@ -55,12 +79,23 @@ class CameraRenderer:
         self.margin = m = int(margin)
         c = spec.camera
         self.K = c.K
-        self.can = PinholeCamera(c.fx, c.fy, c.cx + m, c.cy + m, c.width + 2 * m, c.height + 2 * m)
+        self.R_mount = spec.R_body_cam
+        # A near-upright camera is rendered as an exactly upright view (mount pitch and roll
+        # removed, applied by the final rotation warp): then every image column is one azimuth
+        # and the wall lookup is per column, not per pixel.
+        self.upright = abs(spec.pitch_deg) <= 15.0 and abs(spec.roll_deg) <= 5.0
+        if self.upright:
+            self.R_bc = _R_OPT0_YAW(spec.yaw_deg)
+            self.can = _bounding_camera(c, self.R_mount, self.R_bc, m)
+        else:
+            self.R_bc = self.R_mount
+            self.can = PinholeCamera(c.fx, c.fy, c.cx + m, c.cy + m, c.width + 2 * m,
+                                     c.height + 2 * m)
         self.Kc = self.can.K
         W, H = self.can.width, self.can.height
-        self.R_bc = spec.R_body_cam
         u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-        rays = np.stack(((u - self.can.cx) / c.fx, (v - self.can.cy) / c.fy, np.ones_like(u)), -1)
+        rays = np.stack(((u - self.can.cx) / c.fx, (v - self.can.cy) / c.fy, np.ones_like(u)),
+                        -1)
         d = rays @ self.R_bc.T  # body-yaw frame
         hor = np.hypot(d[..., 0], d[..., 1])
         alpha = np.arctan2(d[..., 1], d[..., 0])
@@ -72,6 +107,7 @@ class CameraRenderer:
         self.n_bins = int(np.ceil((float(alpha.max()) + 4 * step - self.a_min) / step)) + 1
         bins = ((alpha - self.a_min) / step).astype(np.float32)
         self.bin_map = np.ascontiguousarray(np.stack((bins, np.zeros_like(bins)), -1))
+        self.bin_cols = np.ascontiguousarray(bins[0])  # upright: the same in every row
         bi = np.clip(np.round(bins).astype(np.int64), 0, self.n_bins - 1).ravel()
         cols = np.broadcast_to(np.arange(W), (H, W)).ravel()
         self.bin_col_min = np.full(self.n_bins, W, np.int64)
@@ -192,11 +228,20 @@ class CameraRenderer:
             # one remap spreads (atlas column, distance) to the pixels; the distance channel is
             # then turned in place into the atlas row of height z = h + r t, and the result is
             # used directly as a two-channel map
-            tab = np.ascontiguousarray(table[..., 1::-1])
-            rc = cv2.remap(tab, self.bin_map[:e], None, cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
-            my = rc[..., 1]
-            np.multiply(my, self.tw_neg[:e], out=my)
+            if self.upright:  # one azimuth per column: interpolate the table per column
+                xb = np.arange(self.n_bins, dtype=np.float32)
+                r_col = np.interp(self.bin_cols, xb, table[0, :, 0]).astype(np.float32)
+                u_col = np.interp(self.bin_cols, xb, table[0, :, 1]).astype(np.float32)
+                rc = np.empty((e, W, 2), np.float32)
+                rc[..., 0] = u_col[None, :]
+                my = rc[..., 1]
+                np.multiply(self.tw_neg[:e], r_col[None, :], out=my)
+            else:
+                tab = np.ascontiguousarray(table[..., 1::-1])
+                rc = cv2.remap(tab, self.bin_map[:e], None, cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
+                my = rc[..., 1]
+                np.multiply(my, self.tw_neg[:e], out=my)
             my += (ZMAX - h) / WALL_RES
             sky = tuple(float(x) for x in world.sky)
             if g_start < e:
@@ -250,9 +295,11 @@ class CameraRenderer:
         img = self.render_canonical(np.asarray(C, dtype=np.float64), float(yaw))
         m = self.margin
         if R_actual is None:
-            if m == 0:
-                return img
-            return np.ascontiguousarray(img[m:m + self.cam.height, m:m + self.cam.width])
+            if not self.upright:
+                if m == 0:
+                    return img
+                return np.ascontiguousarray(img[m:m + self.cam.height, m:m + self.cam.width])
+            R_actual = rot_z(yaw) @ self.R_mount
         R0 = rot_z(yaw) @ self.R_bc
         Hm = self.K @ R_actual.T @ R0 @ np.linalg.inv(self.Kc)
         return cv2.warpPerspective(img, Hm, (self.cam.width, self.cam.height),

@@ -52,18 +52,17 @@ def tileable_grain(size: int, rng: np.random.Generator, slope: float = 1.3) -> n
     spec = amp * np.exp(2j * np.pi * rng.uniform(0, 1, amp.shape))
     g = np.fft.irfft2(spec, s=(size, size))
     g = g / g.std()
-    img = 128 + 22 * g
-    # pebbles: small bright and dark dots (wrap-around by drawing on a 3x3 tiling's centre)
-    n = size * size // 300
+    img = 128 + 24 * g
+    # granules: small bright and dark dots, sharp enough for a feature detector close up
+    n = size * size // 110
     ys, xs = rng.integers(0, size, n), rng.integers(0, size, n)
-    val = rng.choice([-1.0, 1.0], n) * rng.uniform(20, 55, n)
+    val = rng.choice([-1.0, 1.0], n) * rng.uniform(35, 85, n)
     rad = rng.integers(1, 4, n)
     peb = np.zeros((size, size), np.float32)
     for y, x, v, r in zip(ys, xs, val, rad, strict=True):
         cv2.circle(peb, (int(x), int(y)), int(r), float(v), -1, cv2.LINE_AA)
-    peb = peb + np.roll(peb, size // 2, 0) * 0  # keep shape; dots near borders are cut (rare)
-    img = img + cv2.GaussianBlur(peb, (0, 0), 0.7)
-    return np.clip(img, 40, 215).astype(np.uint8)
+    img = img + cv2.GaussianBlur(peb, (0, 0), 0.6)
+    return np.clip(img, 30, 230).astype(np.uint8)
 
 
 def mip_levels(img: np.ndarray, n: int) -> list[np.ndarray]:
