@@ -59,16 +59,6 @@ def bare_primitives(img: np.ndarray) -> None:
     cv2.HoughLines(edges, 1, math.pi / 180, 60)
 
 
-def timeit(fn, items, repeat: int = 3) -> float:
-    best = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for it in items:
-            fn(it)
-        best.append((time.perf_counter() - t0) * 1000.0 / len(items))
-    return min(best)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--frames", type=int, default=40)
@@ -81,19 +71,29 @@ def main(argv: list[str] | None = None) -> int:
     for c, left, right in data[:3]:  # warm up
         pipe.decide(c, left, right)
         bare_primitives(c)
-    t_bare = timeit(lambda f: bare_primitives(f[0]), data)
-    t_all = timeit(lambda f: pipe.decide(f[0], f[1], f[2]), data)
-    t_centre = timeit(lambda f: pipe.detector.detect(f[0]), data)
-    t_left = timeit(lambda f: pipe.side["left"].read(f[1]), data)
-    t_right = timeit(lambda f: pipe.side["right"].read(f[2]), data)
-    per = []
-    for f in data:
-        t0 = time.perf_counter()
-        pipe.decide(f[0], f[1], f[2])
-        per.append((time.perf_counter() - t0) * 1000.0)
+    # interleaved: every frame runs each step once in turn, so load from other jobs on the
+    # machine hits all steps alike; medians over 3 passes
+    steps = {
+        "bare": lambda f: bare_primitives(f[0]),
+        "centre": lambda f: pipe.detector.detect(f[0]),
+        "left": lambda f: pipe.side["left"].read(f[1]),
+        "right": lambda f: pipe.side["right"].read(f[2]),
+        "all": lambda f: pipe.decide(f[0], f[1], f[2]),
+    }
+    times: dict[str, list[float]] = {k: [] for k in steps}
+    for _ in range(3):
+        for f in data:
+            for k, fn in steps.items():
+                t0 = time.perf_counter()
+                fn(f)
+                times[k].append((time.perf_counter() - t0) * 1000.0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    t_bare, t_all = med["bare"], med["all"]
+    t_centre, t_left, t_right = med["centre"], med["left"], med["right"]
+    per = times["all"]
     h, w = data[0][0].shape[:2]
     print(f"lane decision benchmark, {len(data)} frames, centre {w}x{h}, side "
-          f"{data[0][1].shape[1]}x{data[0][1].shape[0]}, 1 OpenCV thread (best of 3 passes)")
+          f"{data[0][1].shape[1]}x{data[0][1].shape[0]}, 1 OpenCV thread (medians of 3 interleaved passes)")
     print(f"{'step':46s} {'ms':>7s} {'x bare':>7s}")
     rows = [("bare OpenCV primitives, 1 camera, full frame", t_bare),
             ("centre camera detection (ROI only)", t_centre),

@@ -31,7 +31,6 @@ from lanefollow.preprocess import Prepared, Preprocessor
 from lanefollow.ridge import MarkingFit, fit_marking
 
 MIN_IMAGE_SIDE = 16
-MAX_FITS = 12  # marking fits tried per side before giving up
 
 
 @dataclass(frozen=True)
@@ -54,9 +53,6 @@ class LaneBoundaries:
         return {"left": r(self.left), "right": r(self.right)}
 
 
-NO_BOUNDARIES = LaneBoundaries(None, None, 0.0, "no boundary")
-
-
 def side_of(cands: Candidates, width: int, cfg: LaneConfig) -> np.ndarray:
     """+1 for left-boundary candidates, -1 for right: the slope sign, or for lines within
     ``vertical_band_deg`` of the vertical (either sign possible), the half they cross the ROI's
@@ -73,18 +69,6 @@ def _band(narrow: tuple[float, float], widest: tuple[float, float], k: int, step
     return (narrow[0] + f * (widest[0] - narrow[0]), narrow[1] + f * (widest[1] - narrow[1]))
 
 
-def refine(values: np.ndarray, narrow: tuple[float, float], widest: tuple[float, float],
-           steps: int) -> np.ndarray:
-    """Iterative threshold refinement: indices inside the first band (narrow, then widened in
-    ``steps`` steps up to ``widest``) that keeps anything; empty if even the widest keeps none."""
-    for k in range(steps + 1):
-        lo, hi = _band(narrow, widest, k, steps)
-        idx = np.flatnonzero((values >= lo) & (values <= hi))
-        if idx.size:
-            return idx
-    return np.zeros(0, dtype=np.intp)
-
-
 def inwardness(cands: Candidates, width: int, side: int) -> np.ndarray:
     """Where a line meets the ROI's bottom row, as a fraction of the width measured from its own
     image border (0) towards the centre (0.5); negative outside the image."""
@@ -96,6 +80,7 @@ def inwardness(cands: Candidates, width: int, side: int) -> np.ndarray:
 class SideResult:
     fit: MarkingFit | None
     reason: str
+    widened: bool = False  # found only after widening the narrow threshold bands
 
 
 class LaneDetector:
@@ -112,7 +97,7 @@ class LaneDetector:
     def detect(self, image: np.ndarray | None, prior: LaneBoundaries | None = None,
                ) -> LaneBoundaries:
         """Boundaries of ``image``. ``prior`` (the previous frame's boundaries, for image
-        sequences) is tried as a candidate for a side the search finds nothing on."""
+        sequences) is tried on a side where the search finds nothing."""
         bad = check_image(image)
         if bad:
             return LaneBoundaries(None, None, 0.0, bad)
@@ -130,7 +115,9 @@ class LaneDetector:
         for side, name in ((1, "left"), (-1, "right")):
             res = self._side(prep, cands.take(np.flatnonzero(sides == side)), side)
             seg = None if prior is None else (prior.left if side > 0 else prior.right)
-            if res.fit is None and seg is not None:
+            if (res.fit is None or res.widened) and seg is not None:
+                # nothing in the narrow bands: the line followed from the previous frame is the
+                # better guess than a line found only with widened thresholds
                 res = self._from_prior(prep, seg, name) or res
             results[name] = res
         left, right = results["left"].fit, results["right"].fit
@@ -211,9 +198,9 @@ class LaneDetector:
                     if fit is not None:
                         return SideResult(fit, f"{int(near.sum())} lines merged (slope band "
                                                f"{k}, intercept band {j}), marking fit on "
-                                               f"{fit.support} profiles")
+                                               f"{fit.support} profiles", k + j > 0)
                     fits += 1
-                    if fits >= MAX_FITS:
+                    if fits >= cfg.max_fits:
                         return SideResult(None, f"no marking along {fits} candidate lines")
         if fits == 0:
             return SideResult(None, "slope/intercept thresholds removed all")
@@ -228,12 +215,15 @@ class LaneDetector:
         x_ref = x1 - (y_ref - y1) * math.tan(angle)
         fit = fit_marking(prep, angle, x_ref, y_ref, self.cfg_prior)
         width, height = prep.image_size
-        if fit is None or not self._plausible(fit.segment, width, height, name):
+        # the vanishing-point prior is not applied: a line followed from the previous frame may
+        # be the far piece of a bend, whose tangent misses the vanishing point
+        if fit is None or not self._plausible(fit.segment, width, height, name, vp=False):
             return None
         return SideResult(fit, f"found along the previous frame's line, marking fit on "
                                f"{fit.support} profiles")
 
-    def _plausible(self, seg: Segment, width: int, height: int, name: str) -> bool:
+    def _plausible(self, seg: Segment, width: int, height: int, name: str,
+                   vp: bool = True) -> bool:
         """The fitted segment still passes the slope-sign, angle and vanishing-point tests."""
         cfg = self.cfg
         a = math.degrees(math.atan2(seg[2] - seg[0], seg[1] - seg[3]))
@@ -241,6 +231,8 @@ class LaneDetector:
             return False
         if not cfg.angle_max[0] - 1.0 <= abs(a) <= cfg.angle_max[1] + 1.0:
             return False
+        if not vp:
+            return True
         x_h = segment_x_at(seg, cfg.horizon * (height - 1)) / width
         return cfg.vp_band[0] <= x_h <= cfg.vp_band[1]
 

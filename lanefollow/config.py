@@ -80,6 +80,8 @@ class LaneConfig:
     horizon: float = 0.44               # row of the horizon: cy - fy tan(pitch) for the kart
     vp_band: tuple[float, float] = (0.1, 0.9)
     cluster_inner: bool = True          # keep lines at or inside the mean intercept
+    max_fits: int = 12                  # marking fits tried per side before giving up (more:
+    #                                     better recall in clutter, more risk of a false line)
     width_tolerance: float = 0.35       # both boundaries: a lane width (+-35 %) apart on the
     #                                     ground (needs the camera geometry; 0 = no check)
 

@@ -172,13 +172,6 @@ def load_labels(path: str | Path) -> tuple[list[dict[str, Any]], Path]:
     return entries, base
 
 
-def detections_by_file(path: str | Path) -> dict[str, dict[str, Any]]:
-    entries, _ = load_labels(path)
-    return {e["file"]: e for e in entries}
-
-
-# --- lateral deviation and ideal steer ----------------------------------------------------------
-
 def lateral_deviation_cm(left: Segment | None, right: Segment | None, width: int, height: int,
                          lane_width_cm: float) -> float | None:
     """Kart offset from the lane centre in cm (> 0: right of centre), None without both lines."""

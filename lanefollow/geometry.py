@@ -144,11 +144,15 @@ def missing_angle_from_width(theta_seen: float, side_seen: str, cfg: LaneConfig,
 def lane_width_ratio(left: Segment, right: Segment, cfg: LaneConfig, width: int, height: int,
                      ) -> float | None:
     """Ground distance between the two boundaries over the lane width (1 = as expected), both
-    taken at the same image row (so the same distance ahead); None if not measurable."""
+    taken at the lowest image row both segments cover (so the same distance ahead); None if
+    they share fewer than 20 rows or the row is above the horizon."""
     fx, fy, cx, cy, w0, h0 = camera_of(cfg)
     sx, sy = width / w0, height / h0
     cam = (fx * sx, fy * sy, cx * sx, cy * sy, width, height)
-    v = min(left[1], right[1])
+    lo, hi = max(left[3], right[3]), min(left[1], right[1])
+    if hi - lo < 20.0:
+        return None  # no common rows: one is a far piece (of a bend), not comparable
+    v = hi
     pts = []
     for seg in (left, right):
         x1, y1, x2, y2 = seg

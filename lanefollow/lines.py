@@ -132,7 +132,8 @@ def clip_lines(angle: np.ndarray, x_ref: np.ndarray, y_ref: float,
 
 
 def fractions_in_half(segs: np.ndarray, width: float, side: str) -> np.ndarray:
-    """Vectorised :func:`fraction_in_half` over (N, 4) segments."""
+    """Fraction of each (N, 4) segment's length lying in the left (``side='left'``) or right
+    half of the image."""
     x1, x2 = segs[:, 0], segs[:, 2]
     mid = (width - 1) / 2.0
     dx = x2 - x1
@@ -142,12 +143,6 @@ def fractions_in_half(segs: np.ndarray, width: float, side: str) -> np.ndarray:
     left = np.where((x1 < mid) & (x2 < mid), 1.0, left)
     left = np.where((x1 >= mid) & (x2 >= mid), 0.0, left)
     return left if side == "left" else 1.0 - left
-
-
-def segment_angle(seg: Segment) -> float:
-    """Angle from the vertical (rad), positive when leaning right going up."""
-    x1, y1, x2, y2 = seg
-    return math.atan2(x2 - x1, y1 - y2)
 
 
 def segment_x_at(seg: Segment, y: float) -> float:
@@ -163,24 +158,6 @@ def segment_y_at(seg: Segment, x: float) -> float:
     if abs(x2 - x1) < 1e-12:
         return math.inf
     return y1 + (x - x1) * (y2 - y1) / (x2 - x1)
-
-
-def fraction_in_half(seg: Segment, width: float, side: str) -> float:
-    """Fraction of the segment's length lying in the left (``side='left'``) or right half."""
-    x1, y1, x2, y2 = seg
-    mid = (width - 1) / 2.0
-    if abs(x2 - x1) < 1e-12:
-        inside = x1 <= mid if side == "left" else x1 >= mid
-        return 1.0 if inside else 0.0
-    u = (mid - x1) / (x2 - x1)  # where the segment crosses the middle, param 0..1
-    u = min(max(u, 0.0), 1.0)
-    # part with x < mid
-    left = u if x1 < mid else 1.0 - u
-    if x1 < mid and x2 < mid:
-        left = 1.0
-    elif x1 >= mid and x2 >= mid:
-        left = 0.0
-    return left if side == "left" else 1.0 - left
 
 
 def line_intersection(a: Segment, b: Segment) -> tuple[float, float] | None:

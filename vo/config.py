@@ -18,6 +18,7 @@ from vo.errors import VOError
 FEATURE_TYPES = ("orb", "sift", "rootsift")
 MATCHER_TYPES = ("bf", "flann", "klt")
 ESSENTIAL_METHODS = ("magsac", "ransac")
+SIFT_DETECT_WIDTH = 640
 
 
 @dataclass(frozen=True)
@@ -29,9 +30,12 @@ class VOConfig:
     n_features: int = 1000
     grid_rows: int = 4                # grid for the per-cell feature budget
     grid_cols: int = 8
-    # SIFT is detected on a half-size image: its first octave is then the full-size image (as
-    # with Lowe's "no doubling" variant), 3-4x faster at the same trajectory accuracy on KITTI.
-    # ``None`` = per-feature default (sift/rootsift 0.5, orb 1.0).
+    # SIFT is detected on a reduced image about SIFT_DETECT_WIDTH px wide (never below half
+    # size): its first octave is then about the full-size image (as with Lowe's "no doubling"
+    # variant), 3-4x faster than full size at the same trajectory accuracy on kitti06 (1226 px
+    # -> 0.52); matches are then refined to sub-pixel on the full image (``refine_matches``).
+    # At 848 px (the kart) 0.75 keeps enough texture (synthetic 200-frame run: ATE 0.27 m vs
+    # 0.78 m at 0.5). ``None`` = that rule for sift/rootsift, 1.0 for orb.
     detect_scale: float | None = None
     orb_fast_threshold: int = 12
     orb_levels: int = 4               # fewer levels: fewer coarse, poorly localised corners
@@ -119,11 +123,13 @@ class VOConfig:
     def binary(self) -> bool:
         return self.features == "orb"
 
-    @property
-    def effective_detect_scale(self) -> float:
+    def detect_scale_for(self, width: int) -> float:
+        """Detection image scale for images ``width`` pixels wide."""
         if self.detect_scale is not None:
             return float(self.detect_scale)
-        return 0.5 if self.features in ("sift", "rootsift") else 1.0
+        if self.features in ("sift", "rootsift"):
+            return float(min(1.0, max(0.5, SIFT_DETECT_WIDTH / max(width, 1))))
+        return 1.0
 
     def replace(self, **changes: Any) -> VOConfig:
         """A copy with ``changes`` applied; ``None`` values are ignored (unset CLI options)."""

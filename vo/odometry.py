@@ -93,7 +93,8 @@ class MonocularVO:
         self.klt_mode = cfg.matcher == "klt"
         self.extractor = FeatureExtractor(cfg.features, cfg.n_features,
                                           (cfg.grid_rows, cfg.grid_cols),
-                                          cfg.effective_detect_scale, cfg.orb_fast_threshold,
+                                          cfg.detect_scale_for(camera.width),
+                                          cfg.orb_fast_threshold,
                                           cfg.orb_levels)
         self.matcher = None if self.klt_mode else DescriptorMatcher(
             cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)

@@ -80,7 +80,7 @@ def test_rendered_detection_f1_mapd(rendered):
           f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
     assert fp == 0 and precision == 1.0
-    assert f1 >= 0.945         # measured 0.956 (target 0.99 not reached: see the report)
+    assert f1 >= 0.95          # measured 0.959 (target 0.99 not reached: see the report)
     assert mapd <= 0.75        # measured 0.66 px (target <= 1.0 px)
     # the seed's image-bottom estimate is exact only on a straight with the kart heading along
     # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's

@@ -104,6 +104,24 @@ def test_cli_bad_input_one_line(args, msg, tmp_path, capsys):
     assert rc == 2 and err.startswith("kartvo: error:") and msg in err and "\n" not in err
 
 
+def test_cli_bad_rig_one_line(tmp_path, capsys):
+    for rig, msg in (({"centre": {"pitch_deg": 60}}, "horizon"), ({"centre": {"fx": 0}}, "focal"),
+                     ({"centre": {"zoom": 2}}, "unknown key")):
+        f = tmp_path / "rig.json"
+        f.write_text(json.dumps(rig))
+        rc = kartvo(["sim", "render", "-q", "--rig", str(f), "-o", str(tmp_path / "x")])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and msg in err and "\n" not in err
+
+
+def test_custom_rig(tmp_path):
+    out = render_recording(out=tmp_path / "r", progress=False, nuisances="none", max_frames=2,
+                           rig={"centre": {"width": 200, "height": 100, "z": 0.3}})
+    intr = json.loads((out / "centre" / "intrinsics.json").read_text())
+    assert intr["width"] == 200 and intr["mount"]["z"] == 0.3
+    assert json.loads((out / "recording.json").read_text())["cameras"] == ["centre"]
+
+
 def test_cli_render(tmp_path, capsys):
     rc = kartvo(["sim", "render", "-q", "--track", "circuit", "--frames", "2", "--cameras",
                  "centre", "--width", "212", "--height", "120", "--nuisances", "harsh",

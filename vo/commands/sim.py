@@ -42,6 +42,10 @@ def _render(argv: list[str]) -> int:
                    help="nuisance preset (default: mild shadows, noise, vibration ...)")
     p.add_argument("--width", type=int, help="centre image width (all cameras scale with it)")
     p.add_argument("--height", type=int, help="centre image height")
+    p.add_argument("--rig", metavar="JSON",
+                   help="custom cameras: {name: {fx, fy, cx, cy, width, height, x, y, z, "
+                        "yaw_deg, pitch_deg, roll_deg}} (mount in the kart body frame, metres, "
+                        "degrees, pitch positive = down); replaces --preset/--cameras")
     p.add_argument("--frames", type=int, help="stop after this many frames")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a recording with other settings in the folder")
@@ -50,14 +54,16 @@ def _render(argv: list[str]) -> int:
     if args.frames is not None and args.frames <= 0:
         raise VOError(f"--frames must be positive, got {args.frames}")
     from vo.sim.record import write_recording
+    from vo.sim.rig import load_rig
     from vo.sim.scene import make_scene
 
+    rig = load_rig(args.rig) if args.rig else None
     t0 = time.perf_counter()
     scene = make_scene(track=args.track, laps=args.laps, seed=args.seed,
                        direction=args.direction, profile=args.profile, preset=args.preset,
                        cameras=args.cameras, fps=args.fps, speed=args.speed,
                        nuisances=args.nuisances, width=args.width, height=args.height,
-                       max_frames=args.frames)
+                       max_frames=args.frames, rig=rig)
     out = write_recording(scene, Path(args.out), overwrite=args.overwrite,
                           show_progress=not args.quiet)
     if not args.quiet:

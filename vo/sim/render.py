@@ -72,6 +72,8 @@ class CameraRenderer:
     """Renders one camera of the rig. ``margin`` px are added around the canonical view so the
     vibration warp never looks outside it."""
 
+    UPRIGHT_MAX_DEG = 15.0  # cameras pitched less than this are rendered upright (per column)
+
     def __init__(self, world: World, spec: CameraSpec, margin: int = 0) -> None:
         self.world = world
         self.spec = spec
@@ -83,7 +85,7 @@ class CameraRenderer:
         # A near-upright camera is rendered as an exactly upright view (mount pitch and roll
         # removed, applied by the final rotation warp): then every image column is one azimuth
         # and the wall lookup is per column, not per pixel.
-        self.upright = abs(spec.pitch_deg) <= 15.0 and abs(spec.roll_deg) <= 5.0
+        self.upright = abs(spec.pitch_deg) <= self.UPRIGHT_MAX_DEG and abs(spec.roll_deg) <= 5.0
         if self.upright:
             self.R_bc = _R_OPT0_YAW(spec.yaw_deg)
             self.can = _bounding_camera(c, self.R_mount, self.R_bc, m)

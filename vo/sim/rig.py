@@ -137,3 +137,59 @@ def make_rig(preset: str = "kart",
     if not out:
         raise VOError("no cameras selected")
     return out
+
+
+_RIG_KEYS = {"fx", "fy", "cx", "cy", "width", "height", "x", "y", "z", "yaw_deg", "pitch_deg",
+             "roll_deg", "distortion"}
+
+
+def rig_from_dict(d: dict, where: str | None = None) -> list[CameraSpec]:
+    """Cameras from ``{"centre": {fx, fy, cx, cy, width, height, x, y, z, yaw_deg, pitch_deg,
+    roll_deg}, ...}`` (mount in the body frame, metres and degrees; pitch positive = down).
+    Missing keys take the ``kart`` preset's values for that camera name (if it has one)."""
+    if not isinstance(d, dict) or not d:
+        raise VOError("a rig must be a JSON object of cameras", where)
+    out = []
+    for name, c in d.items():
+        if not isinstance(c, dict):
+            raise VOError(f"camera {name!r} must be an object", where)
+        bad = set(c) - _RIG_KEYS
+        if bad:
+            raise VOError(f"camera {name!r}: unknown key(s) {', '.join(sorted(bad))}", where)
+        base = PRESETS["kart"].get(name, PRESETS["kart"]["centre"])
+        try:
+            w, h = int(c.get("width", base["w"])), int(c.get("height", base["h"]))
+            f = float(base["f"]) * w / base["w"]
+            cam = PinholeCamera(float(c.get("fx", f)), float(c.get("fy", f)),
+                                float(c.get("cx", (w - 1) / 2)), float(c.get("cy", (h - 1) / 2)),
+                                w, h)
+            spec = CameraSpec(str(name), cam, float(c.get("x", base["x"])),
+                              float(c.get("y", base["y"])), float(c.get("z", base["z"])),
+                              float(c.get("yaw_deg", base["yaw"])),
+                              float(c.get("pitch_deg", base["pitch"])),
+                              float(c.get("roll_deg", 0.0)))
+        except (TypeError, ValueError) as e:
+            raise VOError(f"camera {name!r}: {e}", where) from None
+        except VOError as e:
+            raise VOError(f"camera {name!r}: {e.message}", where) from None
+        if c.get("distortion"):
+            raise VOError(f"camera {name!r}: the renderer draws pinhole images (no distortion)",
+                          where)
+        spec.validate()
+        out.append(spec)
+    return out
+
+
+def load_rig(path: str) -> list[CameraSpec]:
+    """A rig JSON file (see :func:`rig_from_dict`)."""
+    import json
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise VOError(f"cannot read rig file: {e.__class__.__name__}", p) from None
+    except json.JSONDecodeError as e:
+        raise VOError(f"rig file is not valid JSON ({e.msg})", p) from None
+    return rig_from_dict(d, str(p))

@@ -12,7 +12,7 @@ from vo.sim.drive import Drive, lateral_truth, plan_drive, revisits
 from vo.sim.labels import label_segment
 from vo.sim.nuisances import FrameEffects, Nuisances, nuisance_preset
 from vo.sim.render import CameraRenderer
-from vo.sim.rig import CameraSpec, make_rig
+from vo.sim.rig import CameraSpec, make_rig, rig_from_dict
 from vo.sim.track import Track, load_track
 from vo.sim.world import World, get_world
 
@@ -100,8 +100,10 @@ def make_scene(track: str = "utrack", laps: float = 1, seed: int = 1, direction:
                cameras: tuple[str, ...] | list[str] | str = ("centre", "left", "right"),
                fps: float = 30.0, speed: float = 2.0, nuisances: str | Nuisances = "default",
                width: int | None = None, height: int | None = None,
-               max_frames: int | None = None) -> Scene:
-    """Build the scene (the world is cached per track, seed and nuisances)."""
+               max_frames: int | None = None, rig: list[CameraSpec] | dict | None = None,
+               ) -> Scene:
+    """Build the scene (the world is cached per track, seed and nuisances). ``rig`` (camera
+    specs, or a dict as :func:`vo.sim.rig.rig_from_dict` reads) replaces the preset's cameras."""
     if isinstance(cameras, str):
         cameras = tuple(c.strip() for c in cameras.split(",") if c.strip())
     try:
@@ -113,13 +115,18 @@ def make_scene(track: str = "utrack", laps: float = 1, seed: int = 1, direction:
         raise VOError(f"lap count must be positive, got {laps:g}")
     tr = load_track(track)
     nz = nuisance_preset(nuisances)
-    rig = make_rig(preset, tuple(cameras), width, height)
+    if rig is None:
+        rig = make_rig(preset, tuple(cameras), width, height)
+    elif isinstance(rig, dict):
+        rig = rig_from_dict(rig)
+    rig = list(rig)
     centre_h = next((c.z for c in rig if c.name == "centre"), rig[0].z)
     drv = plan_drive(tr, laps, direction, profile, fps, speed, seed, nz.vibration, centre_h,
                      preset, max_frames)
     world = get_world(track, seed, nz)
     opts = {"direction": direction, "profile": profile, "preset": preset,
             "cameras": [c.name for c in rig], "fps": float(fps), "speed": float(speed),
-            "width": width, "height": height, "max_frames": max_frames}
+            "width": width, "height": height, "max_frames": max_frames,
+            "rig": {c.name: c.intrinsics_dict() for c in rig}}
     return Scene(track=tr, world=world, rig=rig, drive=drv, seed=seed, laps=laps, fps=float(fps),
                  nuisances=nz, options=opts)

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vo.errors import VOError
 from vo.sim.facades import KINDS, PROP_KINDS, SKY, facade
 from vo.sim.nuisances import Nuisances, sun_direction
 from vo.sim.textures import colour, mip_levels, tileable_grain, value_noise
@@ -195,6 +196,9 @@ def _build_walls(loops: list[tuple[str, np.ndarray]], rng: np.random.Generator
         props.append(np.full(len(a), what != "wall"))
         col += total + 8
     atlas = np.ascontiguousarray(np.hstack(strips))
+    if atlas.shape[1] > 32000:  # cv2.remap addresses the source with 16-bit integer parts
+        raise VOError(f"the walls need a {atlas.shape[1]}-column atlas, more than cv2.remap can "
+                      "address (32000): fewer walls or props (surroundings in the track file)")
     walls = Walls(np.vstack(segs_a), np.vstack(segs_b), np.concatenate(u0s),
                   np.concatenate(dus), np.concatenate(tops), np.concatenate(props))
     return walls, atlas
@@ -270,7 +274,7 @@ def _paint_marks(img: np.ndarray, track: Track, rng: np.random.Generator, x0: fl
             else:
                 cv2.fillConvexPoly(img, pts, col, cv2.LINE_AA, 3)
     # debris: leaves, grit and paint specks, a few per square metre over road and verges
-    n = int(track.length * float(track.width.mean() + 2.0) * 3)
+    n = int(track.length * float(track.width.mean() + 2.0) * 8)
     ss = rng.uniform(0, track.length, n)
     dd = rng.uniform(-0.5, 0.5, n) * (track.width_at(ss) + 2.0)
     q = _px(track.point(ss, dd), x0, y1)
