@@ -93,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     per = times["all"]
     h, w = data[0][0].shape[:2]
     print(f"lane decision benchmark, {len(data)} frames, centre {w}x{h}, side "
-          f"{data[0][1].shape[1]}x{data[0][1].shape[0]}, 1 OpenCV thread (medians of 3 interleaved passes)")
+          f"{data[0][1].shape[1]}x{data[0][1].shape[0]}, 1 OpenCV thread (medians of 3 "
+          f"interleaved passes)")
     print(f"{'step':46s} {'ms':>7s} {'x bare':>7s}")
     rows = [("bare OpenCV primitives, 1 camera, full frame", t_bare),
             ("centre camera detection (ROI only)", t_centre),

@@ -121,6 +121,7 @@ class LaneConfig:
     side_tophat: float = 0.0            # the boundary fills much of a close side view
     side_ridge_halfwidth: float = 0.4   # of the ROS extent across the boundary
     side_blur_ksize: int = 9            # close-ups: the surface texture is coarse
+    side_clahe_clip: float = 0.0        # no CLAHE: it lifts the coarse texture
     side_canny: tuple[float, float] = (20.0, 60.0)  # ... and the boundary's edges soft
     side_hough_votes: float = 0.15      # of the ROS length along the boundary
 

@@ -49,12 +49,13 @@ class OffTrackDetector:
         # after the transpose, the ROS's bottom is its right side and its top its left side
         self.inner = {"top": "left", "bottom": "right"}.get(inner, inner)
         self.cfg = replace(cfg, channel=cfg.side_channel, exclude=(), tophat=cfg.side_tophat,
-                           angle_narrow=(0.0, 70.0), angle_max=(0.0, 70.0),
+                           angle_narrow=(0.0, 45.0), angle_max=(0.0, 45.0),
                            vertical_band_deg=0.0, vp_band=(-9.0, 9.0), roi_top=0.0,
                            roi_bottom=1.0, ridge_min_support=0.15, min_length=0.25,
                            ridge_per_row=0.0, ridge_halfwidth=cfg.side_ridge_halfwidth,
                            hough_votes=cfg.side_hough_votes, blur_ksize=cfg.side_blur_ksize,
-                           canny_low=cfg.side_canny[0], canny_high=cfg.side_canny[1])
+                           canny_low=cfg.side_canny[0], canny_high=cfg.side_canny[1],
+                           clahe_clip=cfg.side_clahe_clip)
         self.pre = Preprocessor(self.cfg, channel=cfg.side_channel)
         self.gain = cfg.offtrack_gain
         self.sign = 1.0 if camera == "left" else -1.0

@@ -192,7 +192,7 @@ def _pca(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 CHUNK_PX = 24
-MAX_PROFILES = 240  # profiles along one line (longer lines are sampled more sparsely)
+MAX_PROFILES = 150  # profiles along one line (longer lines are sampled more sparsely)
 MAX_CHUNKS = 30
 
 
@@ -288,7 +288,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
     hw = max(3.0, cfg.ridge_halfwidth * w_img)
     hw_max = max(hw, cfg.ridge_halfwidth_max * w_img)
     y_h = cfg.horizon * (h_img - 1)
-    n_off = int(min(81, max(25, 2 * round(2 * hw_max) + 1)))
+    n_off = int(min(61, max(25, 2 * round(2 * hw_max) + 1)))
     unit = np.linspace(-1.0, 1.0, n_off)
 
     def offs(y: np.ndarray) -> np.ndarray:

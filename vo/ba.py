@@ -24,6 +24,7 @@ class BAProblem:
     cam: np.ndarray        # O observation -> camera index
     pt: np.ndarray         # O observation -> point index
     uv: np.ndarray         # O×2 measured undistorted pixels
+    centre_fixed: np.ndarray | None = None  # C bool: only the rotation varies (centre held)
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,9 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
         Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
         Jx = Jp @ R                                         # wrt point, O×2×3
         Jc = np.concatenate((Jp @ -_skew(Xc), Jp), axis=2)  # wrt (w, v), O×2×6
+        if prob.centre_fixed is not None:
+            # with T <- exp(w, 0) T the camera centre does not move: drop the v columns
+            Jc[prob.centre_fixed[prob.cam], :, 3:] = 0.0
         wJx = Jx * w[:, None, None]
         V = _accum(prob.pt, _tmul(wJx, Jx), P)                       # P×3×3
         gx = _accum(prob.pt, -(wJx.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0], P)
@@ -122,6 +126,9 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
         ci = vidx[prob.cam[o]]
         wJc = Jc[o] * w[o, None, None]
         U = _accum(ci, _tmul(wJc, Jc[o]), nv)                        # nv×6×6
+        if prob.centre_fixed is not None:
+            for k in np.flatnonzero(prob.centre_fixed[var]):
+                U[k, 3:, 3:] += np.eye(3)                             # v stays 0
         gc = _accum(ci, -(wJc.transpose(0, 2, 1) @ r[o][:, :, None])[:, :, 0], nv)
         A = _accum(prob.pt[o] * nv + ci, _tmul(wJc, Jx[o]), P * nv)  # (P·nv)×6×3
         A = A.reshape(P, nv, 6, 3).reshape(P, nv * 6, 3)
@@ -161,16 +168,18 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
     return BAResult(poses, points, np.linalg.norm(r, axis=1), cost0, cost, it)
 
 
-def adjust_window(keyframes: list, mapping, K: np.ndarray, n_fixed: int = 2,
+def adjust_window(keyframes: list, mapping, K: np.ndarray, n_fixed: int = 1,
                   iterations: int = 6, huber_px: float = 1.5,
                   outlier_px: float = 4.0) -> BAResult | None:
     """Bundle-adjust ``keyframes`` (``vo.vomap.Keyframe``, oldest first) and the map points
     (``vo.vomap.MapPoints``) seen by two or more of them, in place.
 
-    The oldest ``n_fixed`` keyframes are held (they fix the gauge and the scale). Observations
+    The oldest ``n_fixed`` keyframes are held and the next one keeps its centre (only its
+    rotation moves): together they fix the gauge and the scale, while the rotation of the
+    second keyframe (of the two-view start, at first) is still refined. Observations
     left with an error above ``outlier_px`` are detached; points behind a camera are dropped.
     """
-    if len(keyframes) <= n_fixed:
+    if len(keyframes) <= n_fixed + 1:
         return None
     cams, pts, uvs, rows = [], [], [], []
     for c, kf in enumerate(keyframes):
@@ -191,8 +200,10 @@ def adjust_window(keyframes: list, mapping, K: np.ndarray, n_fixed: int = 2,
     uniq, pt = np.unique(pid, return_inverse=True)
     fixed = np.zeros(len(keyframes), dtype=bool)
     fixed[:n_fixed] = True
+    centre = np.zeros(len(keyframes), dtype=bool)
+    centre[n_fixed] = True
     prob = BAProblem(np.stack([kf.T_cw for kf in keyframes]), fixed, mapping.xyz[uniq].copy(),
-                     cam, pt, uv)
+                     cam, pt, uv, centre)
     res = bundle_adjust(prob, K, iterations, huber_px)
     for c, kf in enumerate(keyframes):
         if not fixed[c]:

@@ -548,7 +548,7 @@ def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
         return
     ids = sorted(vo.kfs)[-vo.cfg.ba_window:]
     window = [vo.kfs[i] for i in ids if len(vo.kfs[i].xy)]
-    adjust_window(window, vo.map, vo.K, n_fixed=2, iterations=vo.cfg.ba_iterations,
+    adjust_window(window, vo.map, vo.K, n_fixed=1, iterations=vo.cfg.ba_iterations,
                   huber_px=vo.cfg.ba_huber_px)
 
 

@@ -51,11 +51,14 @@ def score(gt: Trajectory, est: Trajectory) -> Score | None:
                  Trajectory(e.timestamps, aligned), a.errors)
 
 
-def _top_axes(P: np.ndarray) -> tuple[int, int]:
-    """The two coordinate axes with the largest spread (the ground plane, for a top view)."""
-    spread = P.max(axis=0) - P.min(axis=0) if len(P) else np.ones(3)
-    a, b = sorted(np.argsort(spread)[-2:])
-    return int(a), int(b)
+def _top_axes(tr: Trajectory) -> tuple[int, int]:
+    """The two world axes of a top view: those not along the first camera's down (y) axis
+    (KITTI/TUM camera-frame worlds: x-z; the kart's ENU world: x-y)."""
+    if len(tr) == 0:
+        return 0, 1
+    down = np.abs(tr.poses[0, :3, 1])
+    a, b = sorted(int(i) for i in np.argsort(down)[:2])
+    return a, b
 
 
 def _save_fig(fig, path: Path) -> Path:
@@ -75,8 +78,7 @@ def plot_trajectories(path: str | Path, gt: Trajectory | None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ref = gt.positions if gt is not None else next(iter(estimates.values())).positions
-    i, j = _top_axes(ref)
+    i, j = _top_axes(gt if gt is not None else next(iter(estimates.values())))
     fig, ax = plt.subplots(figsize=(7, 6))
     if gt is not None:
         ax.plot(gt.positions[:, i], gt.positions[:, j], "k-", lw=2.5, label="ground truth")

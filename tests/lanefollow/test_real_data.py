@@ -26,14 +26,14 @@ def test_udacity_road_with_tum_negatives():
     print(r.table())
     assert c.tp + c.fn == 6 and c.tn + c.fp == 10
     assert (c.tp, c.fp, c.fn, c.tn) == (6, 0, 0, 10)   # measured: F1 1.0
-    assert r.mapd_mean() <= 0.40                         # measured: 0.28 px
+    assert r.mapd_mean() <= 0.35                         # measured: 0.25 px
 
 
 def test_donkeycar_tape_labels():
     r = _run(dataset("donkeycar_tub_outdoor_sigsfig") / "lane_labels.json", "tape")
     print(r.table())
     assert r.images.f1 >= 0.90                           # measured: 0.947 (18 TP, 2 FN)
-    assert r.mapd_mean() <= 0.65                         # measured: 0.50 px
+    assert r.mapd_mean() <= 0.60                         # measured: 0.50 px
 
 
 @pytest.fixture(scope="module")

@@ -54,7 +54,7 @@ def test_intercept_steer_corrects_the_offset_vanishing_point_does_not(rendered):
     c_vp = np.corrcoef(vp, -off)[0, 1]
     print(f"correlation with -offset over {len(off)} frames: intercept {c_ia:.3f}, "
           f"vanishing point {c_vp:.3f}")
-    assert c_ia >= 0.95 and c_vp <= 0.5  # measured 0.99 and 0.28 (on another lap)
+    assert c_ia >= 0.95 and c_vp <= 0.3  # measured 0.987 and -0.13
     far = np.abs(off) >= 30
     assert np.mean(np.sign(ia[far]) == -np.sign(off[far])) >= 0.95
 
@@ -80,7 +80,7 @@ def test_rendered_detection_f1_mapd(rendered):
           f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
     assert fp == 0 and precision == 1.0
-    assert f1 >= 0.95          # measured 0.959 (target 0.99 not reached: see the report)
+    assert f1 >= 0.955         # measured 0.964 (target 0.99 not reached: see the report)
     assert mapd <= 0.75        # measured 0.66 px (target <= 1.0 px)
     # the seed's image-bottom estimate is exact only on a straight with the kart heading along
     # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's
@@ -113,4 +113,4 @@ def test_stress_set():
     rec = render_eval_recording("cw-zigzag-harsh")
     r, _, _ = _evaluate(rec)
     print(r.table())
-    assert r.images.fp == 0 and r.images.f1 >= 0.6   # measured ~0.8, MAPD ~1.3 px
+    assert r.images.fp == 0 and r.images.f1 >= 0.8   # measured 0.833, MAPD 1.30 px

@@ -40,7 +40,7 @@ def test_kitti_sift_bf_accuracy(kitti_frames, sift_bf):
     assert len(tr) == len(frames) == 51
     np.testing.assert_allclose(tr.timestamps, src.groundtruth.timestamps)
     e = ate(src.groundtruth, tr, "sim3").rmse
-    assert e <= 0.08                        # measured 0.037 m over 59.9 m
+    assert e <= 0.08                        # measured 0.035 m over 59.9 m
     assert len(st.failed) == 0
     assert st.keyframes >= 10 and np.median(st.inliers) >= 60
     assert np.mean(st.matches_after) < np.mean(st.matches_before)
@@ -49,7 +49,7 @@ def test_kitti_sift_bf_accuracy(kitti_frames, sift_bf):
 def test_kitti_orb_bf_accuracy(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="bf"))
-    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.15   # measured 0.084 m
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.15   # measured 0.106 m
 
 
 def test_kitti_orb_klt_accuracy(kitti_frames):
@@ -74,7 +74,7 @@ def test_irregular_frame_steps_keep_one_scale(kitti_frames, sift_bf):
     res = run_vo(list(src), src.camera, VOConfig())
     e_drop = ate(gt, res.trajectory, "sim3").rmse
     e_all = ate(src_all.groundtruth, sift_bf.trajectory, "sim3").rmse
-    assert e_drop <= 1.25 * e_all           # measured 0.032 vs 0.037 m
+    assert e_drop <= 1.25 * e_all           # measured 0.036 vs 0.035 m
     # the estimated step lengths follow the true 3x changes (not unit steps)
     est = np.linalg.norm(np.diff(res.trajectory.positions, axis=0), axis=1)
     ratio = est / steps
@@ -85,9 +85,9 @@ def test_kitti_camera_height_gives_metric_scale(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(camera_height=1.65))
     gt = src.groundtruth
-    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05          # measured 0.033 m
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05          # measured 0.040 m
     e_se3 = ate(gt, res.trajectory, "se3").rmse
-    assert e_se3 <= 0.02 * gt.path_length()                     # measured 0.07 m (0.1 %)
+    assert e_se3 <= 0.02 * gt.path_length()                     # measured 0.45 m (0.75 %)
     assert res.stats.ground_keyframes >= 20
 
 
@@ -105,13 +105,13 @@ def test_tum_rotation_dominant_distorted():
         assert len(tr) == 150
         assert np.all(np.isfinite(tr.poses))
         r1 = rpe(gt, tr)
-        # GT turns 2.0 deg per frame (19.6 deg per 10 frames); measured SIFT+BF median 0.35,
-        # RMSE 1.4 (17 blurred frames filled by prediction); ORB+KLT median 0.38, RMSE 0.55
+        # GT turns 2.0 deg per frame (19.6 deg per 10 frames); measured SIFT+BF median 0.34,
+        # RMSE 1.35 (14 blurred frames filled by prediction); ORB+KLT median 0.33, RMSE 0.62
         assert np.median(r1.rot_errors_deg) < 0.5
         assert r1.rot_deg.rmse < rmse_max
-        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 9.5 / 1.3
+        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 8.5 / 1.7
         a = ate(gt, tr, "sim3")
-        assert a.rmse < 0.06                                     # measured 0.033 / 0.028 m
+        assert a.rmse < 0.06                                     # measured 0.035 / 0.030 m
         # no invented translation: the aligned path is not longer than 1.5x the true 0.39 m
         assert a.alignment.scale * tr.path_length() < 1.5 * gt.path_length()
         assert len(res.stats.failed) <= 25

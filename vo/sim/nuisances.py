@@ -98,8 +98,10 @@ class FrameEffects:
 
     PAD = 16  # noise bank margin: each frame takes a seeded random crop
 
-    def __init__(self, n: Nuisances, seed: int, width: int, height: int, cam_index: int) -> None:
+    def __init__(self, n: Nuisances, seed: int, width: int, height: int, cam_index: int,
+                 fps: float = 30.0) -> None:
         self.n = n
+        self.fps = float(fps)
         self.seed = seed
         self.cam_index = cam_index
         self.w, self.h = width, height
@@ -130,7 +132,7 @@ class FrameEffects:
             img = cv2.blur(img, (1, k))  # ground and walls stream mostly vertically/radially
         gain = 1.0
         if n.exposure > 0:
-            t = frame / 30.0
+            t = frame / self.fps
             gain += n.exposure * float(np.mean(np.sin(2 * np.pi * self._exp_f * t + self._exp_p)))
         if self._sprite is not None and sun_px is not None and (w, h) == (self.w, self.h):
             u, v, cosang = sun_px  # sun position in pixels (may be outside) and facing cosine

@@ -16,6 +16,10 @@ from vo.sim.rig import CameraSpec, make_rig, rig_from_dict
 from vo.sim.track import Track, load_track
 from vo.sim.world import World, get_world
 
+# Bump when the world or the renderer changes the pixels: a folder rendered by another version
+# then counts as "other settings" and is not resumed with mismatching frames.
+SIM_VERSION = 3
+
 
 @dataclass
 class Scene:
@@ -40,7 +44,7 @@ class Scene:
 
     def settings(self) -> dict:
         return {"track": self.track.name, "laps": self.laps, "seed": self.seed, **self.options,
-                "nuisances": self.nuisances.to_dict()}
+                "nuisances": self.nuisances.to_dict(), "sim_version": SIM_VERSION}
 
     def camera_poses(self, name: str) -> np.ndarray:
         if name not in self._poses:
@@ -59,7 +63,7 @@ class Scene:
             self._renderers[name] = CameraRenderer(self.world, spec, margin)
             idx = [c.name for c in self.rig].index(name)
             self._effects[name] = FrameEffects(self.nuisances, self.seed, spec.camera.width,
-                                               spec.camera.height, idx)
+                                               spec.camera.height, idx, self.fps)
         return self._renderers[name]
 
     def render(self, i: int, name: str) -> np.ndarray:

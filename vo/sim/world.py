@@ -395,8 +395,19 @@ def build_world(track: Track, seed: int, n: Nuisances) -> World:
         cen = (int((c[0] - x0) / GROUND_RES), int((y1 - c[1]) / GROUND_RES))
         cv2.ellipse(dark, cen, ax, float(rng.uniform(0, 180)), 0, 360,
                     float(rng.uniform(0.08, 0.25)), -1, cv2.LINE_AA)
+    for _ in range(int(track.length / 2.5)):  # repair patches: lighter or darker, sharp corners
+        s0 = rng.uniform(0, track.length)
+        w0 = float(track.width_at(np.array(s0)))
+        th = float(track.heading_at(np.array(s0))) + rng.uniform(-0.3, 0.3)
+        c = track.point(np.array(s0), np.array(rng.uniform(-0.55, 0.55) * w0))
+        a, b = rng.uniform(0.15, 0.8), rng.uniform(0.1, 0.4)
+        t, nrm = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+        poly = np.array([c - a * t - b * nrm, c + a * t - b * nrm, c + a * t + b * nrm,
+                         c - a * t + b * nrm])
+        shade = float(rng.choice([-1, 1]) * rng.uniform(0.08, 0.2))
+        cv2.fillConvexPoly(dark, _px(poly, x0, y1), shade, cv2.LINE_AA, 3)
     dark = cv2.GaussianBlur(dark, (0, 0), 0.8)
-    img *= (1 - np.clip(dark, 0, 0.7))[..., None]
+    img *= (1 - np.clip(dark, -0.3, 0.7))[..., None]
     del dark
     # hard shadows of the walls and poles
     if n.shadows > 0 and sun[2] > 0.05:
