@@ -34,7 +34,7 @@ fi
 
 case "$what" in
   demo) exec .venv/bin/kartvo demo ;;
-  test) exec .venv/bin/python -m pytest -q -n 2 --dist loadfile ;;
+  test) exec .venv/bin/python -m pytest -q -n 2 --dist loadfile --durations=12 ;;
   install) echo "setup: done; run .venv/bin/kartvo --help" ;;
   *) echo "usage: ./setup.sh [demo|test]"; exit 2 ;;
 esac

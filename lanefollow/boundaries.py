@@ -181,12 +181,16 @@ class LaneDetector:
                 if not sel.any():
                     continue
                 idx = order[sel[order]]
+                fits_after = 0
                 if cfg.cluster_inner and idx.size > 1:
                     inner = inward[idx] >= inward[idx].mean() - 1e-9
                     idx = np.concatenate([idx[inner], idx[~inner]])
+                found: list[tuple[MarkingFit, int, float]] = []
                 for i in idx:
                     if tried[i]:
                         continue
+                    if found and len(found) + fits_after >= 1 + cfg.rival_fits:
+                        break
                     near = self._near(cands, int(i), width, prep.marks.shape[0]) & sel
                     tried |= near
                     w = cands.weight[near]
@@ -196,12 +200,27 @@ class LaneDetector:
                     if fit is not None and not self._plausible(fit.segment, width, height, name):
                         fit = None
                     if fit is not None:
-                        return SideResult(fit, f"{int(near.sum())} lines merged (slope band "
-                                               f"{k}, intercept band {j}), marking fit on "
-                                               f"{fit.support} profiles", k + j > 0)
+                        y_b = prep.y0 + prep.marks.shape[0] - 1.0
+                        x_b = segment_x_at(fit.segment, y_b)
+                        found.append((fit, int(near.sum()), x_b if side > 0 else -x_b))
+                        continue
+                    if found:
+                        fits_after += 1
+                        continue
                     fits += 1
                     if fits >= cfg.max_fits:
                         return SideResult(None, f"no marking along {fits} candidate lines")
+                if found:
+                    # the first marking found may be a short piece of something else (a tyre
+                    # mark, a painted sign) that the ego boundary outlasts: of the markings
+                    # found in this band, the innermost of those with at least half the best
+                    # support
+                    best = max(f.support for f, _, _ in found)
+                    fit, n, _ = max((c for c in found if c[0].support >= 0.5 * best),
+                                    key=lambda c: c[2])
+                    return SideResult(fit, f"{n} lines merged (slope band {k}, intercept band "
+                                           f"{j}), marking fit on {fit.support} profiles "
+                                           f"({len(found)} found)", k + j > 0)
         if fits == 0:
             return SideResult(None, "slope/intercept thresholds removed all")
         return SideResult(None, f"no marking along {fits} candidate lines")

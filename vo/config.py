@@ -47,11 +47,12 @@ class VOConfig:
     # this recovers the accuracy lost by detecting SIFT on the half-size image.
     refine_matches: bool = True
     refine_window: int = 11
-    # KLT tracks kept alive (topped up at each keyframe). 600 tracks (or 15 px windows, or 10 LK
-    # iterations) cost ~40 % less but lose too many tracks on the blurred TUM frames and on the
-    # 3.6 m KITTI steps (rotation error per 10 frames 1.3 -> 2.3 deg on tum_fr1_rpy).
+    # KLT tracks kept alive (topped up at each keyframe). 600 tracks or 10 LK iterations cost
+    # less but lose too many tracks on the blurred TUM frames (rotation error per 10 frames
+    # 1.3 -> 2.3 deg on tum_fr1_rpy); 15 px windows are 25 % cheaper than 21 px at similar
+    # accuracy (kitti06 0.028 vs 0.022 m, TUM 1.5 vs 1.3 deg per 10 frames).
     klt_features: int = 1000
-    klt_window: int = 21              # KLT window (px), pyramid levels, iterations per level
+    klt_window: int = 15              # KLT window (px), pyramid levels, iterations per level
     klt_levels: int = 3
     klt_max_iter: int = 30
     klt_fb_max_px: float = 1.0        # forward-backward check

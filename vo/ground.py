@@ -8,9 +8,13 @@ neighbouring keyframes and applied to each frame's motion, so the scale cannot d
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from vo.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
 
 
 def ground_height(Xc: np.ndarray, uv: np.ndarray, size: tuple[int, int], cx: float, cy: float,
@@ -100,3 +104,32 @@ def apply_frame_scales(traj: Trajectory, scales: np.ndarray) -> Trajectory:
         rel[:3, 3] *= 0.5 * (scales[i - 1] + scales[i])
         out[i] = out[i - 1] @ rel
     return Trajectory(traj.timestamps, out)
+
+
+def metric_trajectory(traj: Trajectory, keyframes: list, mapping, camera, cfg,
+                      stats=None) -> Trajectory:
+    """``traj`` in metres from the ground plane under each keyframe (``cfg.camera_height``).
+
+    ``keyframes``: ``vo.vomap.Keyframe`` list, ``mapping``: ``vo.vomap.MapPoints``; fills
+    ``stats.ground_keyframes`` / ``stats.metric_scale`` when given.
+    """
+    frames, scales = [], []
+    for kf in keyframes:
+        ok = mapping.valid(kf.pids)
+        if ok.sum() < cfg.ground_min_points:
+            continue
+        Xc = mapping.xyz[kf.pids[ok]] @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
+        h = ground_height(Xc, kf.xy[ok], camera.size, camera.cx, camera.cy,
+                          cfg.ground_max_tilt_deg, cfg.ground_min_points)
+        frames.append(kf.frame)
+        scales.append(np.nan if h is None else cfg.camera_height / h)
+    sc = np.array(scales, dtype=np.float64)
+    if stats is not None:
+        stats.ground_keyframes = int(np.isfinite(sc).sum())
+    if not np.isfinite(sc).any():
+        log.warning("camera height given but no ground plane found; scale left arbitrary")
+        return traj
+    if stats is not None:
+        stats.metric_scale = float(np.nanmedian(sc))
+    return apply_frame_scales(traj, smooth_scales(np.array(frames), sc, len(traj),
+                                                  cfg.ground_window))

@@ -18,21 +18,19 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from vo.ba import adjust_window
 from vo.camera import PinholeCamera
 from vo.config import VOConfig
 from vo.features import FeatureExtractor, Features
-from vo.ground import apply_frame_scales, ground_height, smooth_scales
+from vo.ground import metric_trajectory
+from vo.guided import match_by_projection
 from vo.matching import DescriptorMatcher
 from vo.pose import (
     inv_T,
     make_T,
-    project,
     refine_pose,
     relative_pose,
     rotation_parallax,
@@ -42,45 +40,12 @@ from vo.pose import (
 from vo.threads import one_blas_thread
 from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
-from vo.vomap import FrameRecord, Keyframe, MapPoints
+from vo.vomap import FrameRecord, Keyframe, MapPoints, Observation
+from vo.vostats import VOResult, VOStats
+
+__all__ = ["MonocularVO", "VOResult", "VOStats", "run_vo"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class VOStats:
-    frames: int = 0
-    keyframes: int = 0
-    inliers: list[int] = field(default_factory=list)         # per frame (PnP or E inliers)
-    matches_before: list[int] = field(default_factory=list)  # per frame, before ratio test
-    matches_after: list[int] = field(default_factory=list)   # per frame, after ratio test
-    status: list[str] = field(default_factory=list)
-    failed: list[int] = field(default_factory=list)          # frames filled by prediction
-    seconds: float = 0.0                                     # processing time, no I/O
-    kf_reasons: list = field(default_factory=list)
-    ground_keyframes: int = 0        # keyframes with a ground plane (camera_height given)
-    metric_scale: float = float("nan")  # median metres per map unit from the ground plane
-
-    @property
-    def ms_per_frame(self) -> float:
-        return 1000.0 * self.seconds / max(self.frames, 1)
-
-    def summary(self) -> dict[str, float | int]:
-        inl = np.array(self.inliers, dtype=float)
-        return {
-            "frames": self.frames, "keyframes": self.keyframes, "failures": len(self.failed),
-            "median_inliers": float(np.median(inl)) if len(inl) else 0.0,
-            "min_inliers": int(inl.min()) if len(inl) else 0,
-            "mean_matches_before_ratio": float(np.mean(self.matches_before or [0])),
-            "mean_matches_after_ratio": float(np.mean(self.matches_after or [0])),
-            "ms_per_frame": round(self.ms_per_frame, 2),
-        }
-
-
-@dataclass
-class VOResult:
-    trajectory: Trajectory
-    stats: VOStats
 
 
 class MonocularVO:
@@ -113,6 +78,7 @@ class MonocularVO:
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # before the map exists
         self._init_depth = 10.0      # median depth (map units) given to a new map
         self._lost = 0               # consecutive frames filled by prediction
+        self._map_start = 0          # first keyframe id of the current map (after a restart)
         # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
         self._pyr = None
         self._trk_raw = np.zeros((0, 2))
@@ -123,6 +89,7 @@ class MonocularVO:
 
     # ---- public ---------------------------------------------------------------------------
     def process(self, image: np.ndarray, timestamp: float) -> FrameRecord:
+        """Track one frame (grey or BGR image); returns its record (pose, status, counts)."""
         t0 = time.perf_counter()
         with one_blas_thread():
             rec = self._process(image, float(timestamp))
@@ -147,47 +114,31 @@ class MonocularVO:
             poses[i] = inv_T(r.T_rel @ self.kfs[r.kf_id].T_cw)
         traj = Trajectory(np.array([r.timestamp for r in self.records]), poses)
         if self.cfg.camera_height is not None and len(traj):
-            traj = self._metric(traj)
+            traj = metric_trajectory(traj, list(self.kfs.values()), self.map, self.camera,
+                                     self.cfg, self.stats)
         return traj
 
-    def _metric(self, traj: Trajectory) -> Trajectory:
-        """Metric scale from the ground plane under each keyframe (``camera_height``)."""
-        cfg = self.cfg
-        frames, scales = [], []
-        for kf in self.kfs.values():
-            ok = self.map.valid(kf.pids)
-            if ok.sum() < cfg.ground_min_points:
-                continue
-            Xc = self.map.xyz[kf.pids[ok]] @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
-            h = ground_height(Xc, kf.xy[ok], self.camera.size, self.camera.cx, self.camera.cy,
-                              cfg.ground_max_tilt_deg, cfg.ground_min_points)
-            frames.append(kf.frame)
-            scales.append(np.nan if h is None else cfg.camera_height / h)
-        sc = np.array(scales, dtype=np.float64)
-        self.stats.ground_keyframes = int(np.isfinite(sc).sum())
-        if not np.isfinite(sc).any():
-            log.warning("camera height given but no ground plane found; scale left arbitrary")
-            return traj
-        self.stats.metric_scale = float(np.nanmedian(sc))
-        return apply_frame_scales(traj, smooth_scales(np.array(frames), sc, len(traj),
-                                                      cfg.ground_window))
+    def window_ids(self, n: int) -> list[int]:
+        """Ids of the last ``n`` keyframes of the current map (oldest first)."""
+        return [i for i in sorted(self.kfs) if i >= self._map_start][-n:]
 
     # ---- correspondences ------------------------------------------------------------------
-    def _observe(self, image: np.ndarray) -> _Obs:
+    def _observe(self, image: np.ndarray) -> Observation:
+        """This frame's correspondences to the current keyframe (features computed once)."""
         if self.klt_mode:
             pyr = self.klt.prepare(image)
             if self.kf is None or self._pyr is None or len(self._trk_raw) == 0:
-                return _Obs.nothing(pyr=pyr)
+                return Observation.nothing(pyr=pyr)
             tr = self.klt.track(self._pyr, pyr, self._trk_raw)
             raw = tr.xy[tr.ok]
-            return _Obs(None, None, np.arange(len(raw)), self._trk_kf[tr.ok],
-                        self.camera.undistort_points(raw), raw, len(self._trk_raw),
-                        int(tr.ok.sum()), pyr)
+            return Observation(None, None, np.arange(len(raw)), self._trk_kf[tr.ok],
+                               self.camera.undistort_points(raw), raw, len(self._trk_raw),
+                               int(tr.ok.sum()), pyr)
         feats = self.extractor.extract(image)
         feats_u = self.camera.undistort_points(feats.xy)
         pyr = self.refiner.prepare(image) if self.refiner is not None else None
         if self.kf is None or len(feats) == 0 or self.kf.desc is None:
-            return _Obs.nothing(feats, feats_u, pyr)
+            return Observation.nothing(feats, feats_u, pyr)
         m = self.matcher.match(feats.descriptors, self.kf.desc)
         q, t = m.query_idx, m.train_idx
         raw = feats.xy[q]
@@ -201,8 +152,8 @@ class MonocularVO:
             feats_u[q] = self.camera.undistort_points(raw)
             feats = Features(feats.xy.copy(), feats.descriptors, feats.response)
             feats.xy[q] = raw
-        return _Obs(feats, feats_u, q, t, feats_u[q], raw, m.n_candidates, m.n_after_ratio,
-                    pyr, float(m.distance.max()) if len(m) else np.inf)
+        return Observation(feats, feats_u, q, t, feats_u[q], raw, m.n_candidates,
+                           m.n_after_ratio, pyr, float(m.distance.max()) if len(m) else np.inf)
 
     # ---- main step --------------------------------------------------------------------------
     def _process(self, image: np.ndarray, ts: float) -> FrameRecord:
@@ -252,7 +203,7 @@ class MonocularVO:
             self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur[sel], ob.kf_i[sel]
         return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "tracked", n_seen, nb, na)
 
-    def _search_by_projection(self, T: np.ndarray, ob: _Obs, pids_in: np.ndarray,
+    def _search_by_projection(self, T: np.ndarray, ob: Observation, pids_in: np.ndarray,
                               corr_in: np.ndarray) -> tuple[np.ndarray, int]:
         """More 3D-2D matches: project the window's map points with the PnP pose and match
         them to this frame's unmatched features within ``search_radius_px``; refine the pose.
@@ -261,47 +212,21 @@ class MonocularVO:
         Returns the refined pose and the number of inlier map points.
         """
         cfg = self.cfg
-        ids = sorted(self.kfs)[-max(cfg.ba_window, 3):]
+        ids = self.window_ids(max(cfg.ba_window, 3))
         cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
         cand = cand[self.map.valid(cand)]
-        cand = np.setdiff1d(cand, pids_in, assume_unique=False)
+        cand = np.setdiff1d(cand, pids_in)
         free = np.ones(len(ob.feats_u), dtype=bool)
         free[ob.cur_idx] = False
         fidx = np.flatnonzero(free)
         if len(cand) == 0 or len(fidx) == 0 or self.map.desc is None:
             return T, len(pids_in)
-        uv, z = project(T, self.map.xyz[cand], self.K)
-        w, h = self.camera.size
-        vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
-        cand, uv = cand[vis], uv[vis]
-        if len(cand) == 0:
+        f, c = match_by_projection(T, self.map.xyz[cand], self.map.desc[cand],
+                                   ob.feats_u[fidx], ob.feats.descriptors[fidx], self.K,
+                                   self.camera.size, cfg.search_radius_px, ob.max_dist)
+        if len(f) == 0:
             return T, len(pids_in)
-        tree = cKDTree(ob.feats_u[fidx])
-        k = min(2, len(fidx))
-        dd, jj = tree.query(uv, k=k, distance_upper_bound=cfg.search_radius_px)
-        dd, jj = dd.reshape(len(uv), k), jj.reshape(len(uv), k)
-        ok0 = np.isfinite(dd[:, 0])
-        if not ok0.any():
-            return T, len(pids_in)
-        cand, jj, dd = cand[ok0], jj[ok0], dd[ok0]
-        D = ob.feats.descriptors
-        md = self.map.desc
-        dist = np.full((len(cand), k), np.inf)
-        for c in range(k):
-            valid = np.isfinite(dd[:, c])
-            f = fidx[jj[valid, c]]
-            dist[valid, c] = _desc_dist(D[f], md[cand[valid]])
-        best = np.argmin(dist, axis=1)
-        d1 = dist[np.arange(len(cand)), best]
-        d2 = dist[np.arange(len(cand)), 1 - best] if k == 2 else np.full(len(cand), np.inf)
-        accept = (d1 <= ob.max_dist) & (d1 < 0.9 * d2)
-        cur = fidx[jj[np.arange(len(cand)), best]][accept]
-        pid = cand[accept]
-        if len(cur) == 0:
-            return T, len(pids_in)
-        order = np.argsort(d1[accept])                    # one map point per feature
-        _, first = np.unique(cur[order], return_index=True)
-        cur, pid = cur[order][first], pid[order][first]
+        cur, pid = fidx[f], cand[c]
         X = np.vstack((self.map.xyz[pids_in], self.map.xyz[pid]))
         uv_all = np.vstack((ob.p_cur[corr_in], ob.feats_u[cur]))
         T2, inl = refine_pose(T, X, uv_all, self.K, cfg.pnp_threshold_px)
@@ -312,7 +237,7 @@ class MonocularVO:
         return T2, int(inl.sum())
 
     # ---- pieces ---------------------------------------------------------------------------
-    def _filled(self, ts: float, n_before: int, n_after: int, ob: _Obs | None = None,
+    def _filled(self, ts: float, n_before: int, n_after: int, ob: Observation | None = None,
                 image: np.ndarray | None = None) -> FrameRecord:
         """A frame that could not be tracked: the constant-velocity prediction, counted.
 
@@ -367,7 +292,7 @@ class MonocularVO:
     def _remember(self, frame: int, T: np.ndarray) -> None:
         self._last_T = (self._last_T + [(frame, T.copy())])[-2:]
 
-    def _initialise(self, frame: int, ts: float, ob: _Obs, image: np.ndarray) -> FrameRecord:
+    def _initialise(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
         cfg = self.cfg
         kf = self.kf
         nb, na = ob.n_before, ob.n_after
@@ -435,7 +360,7 @@ class MonocularVO:
                 rec.status = "tracked"
         self._pending.clear()
 
-    def _recover(self, frame: int, ts: float, ob: _Obs, image: np.ndarray) -> FrameRecord:
+    def _recover(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
         """PnP failed: relative pose to the keyframe, scaled by the predicted motion."""
         cfg = self.cfg
         kf = self.kf
@@ -455,7 +380,7 @@ class MonocularVO:
         return FrameRecord(new.id, np.eye(4), ts, "keyframe", rel.n_inliers, ob.n_before,
                            ob.n_after)
 
-    def _new_keyframe(self, frame: int, T: np.ndarray, ob: _Obs, image: np.ndarray,
+    def _new_keyframe(self, frame: int, T: np.ndarray, ob: Observation, image: np.ndarray,
                       sel: np.ndarray | None, prev: Keyframe | None) -> Keyframe | None:
         """Make the current frame a keyframe; triangulate its unmapped matches with ``prev``.
 
@@ -498,6 +423,8 @@ class MonocularVO:
             m = pids >= 0
             self.map.desc[pids[m]] = desc[m]             # latest appearance of each point
         kf = Keyframe(len(self.kfs), frame, T.copy(), xy, raw, desc, pids)
+        if prev is None:
+            self._map_start = kf.id     # a new map: older keyframes share no points with it
         self.kfs[kf.id] = kf
         self.kf = kf
         self.stats.keyframes += 1
@@ -511,42 +438,11 @@ class MonocularVO:
         return kf
 
 
-@dataclass
-class _Obs:
-    """One frame's correspondences to the current keyframe."""
-
-    feats: Features | None       # descriptor mode: this frame's features (all of them)
-    feats_u: np.ndarray | None   # ... undistorted
-    cur_idx: np.ndarray          # per correspondence: index into feats (KLT: into the tracks)
-    kf_i: np.ndarray             # per correspondence: keyframe feature index
-    p_cur: np.ndarray            # per correspondence: undistorted pixel in this frame
-    raw_cur: np.ndarray          # per correspondence: raw pixel in this frame
-    n_before: int = 0
-    n_after: int = 0
-    pyr: np.ndarray | None = None  # this frame's grey image for LK
-    max_dist: float = np.inf       # largest descriptor distance among the ratio-test matches
-    extra_cur: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    extra_pid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-    @staticmethod
-    def nothing(feats: Features | None = None, feats_u: np.ndarray | None = None,
-                pyr: np.ndarray | None = None) -> _Obs:
-        z = np.zeros(0, dtype=np.int64)
-        return _Obs(feats, feats_u, z, z.copy(), np.zeros((0, 2)), np.zeros((0, 2)), 0, 0, pyr)
-
-
-def _desc_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise descriptor distance: Hamming for uint8 (binary), L2 otherwise."""
-    if a.dtype == np.uint8:
-        return np.unpackbits(a ^ b, axis=1).sum(axis=1).astype(np.float64)
-    return np.linalg.norm(a.astype(np.float32) - b.astype(np.float32), axis=1)
-
-
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
     """Sliding-window bundle adjustment over the last ``ba_window`` keyframes."""
     if vo.cfg.ba_every > 1 and kf.id % vo.cfg.ba_every:
         return
-    ids = sorted(vo.kfs)[-vo.cfg.ba_window:]
+    ids = vo.window_ids(vo.cfg.ba_window)
     window = [vo.kfs[i] for i in ids if len(vo.kfs[i].xy)]
     adjust_window(window, vo.map, vo.K, n_fixed=1, iterations=vo.cfg.ba_iterations,
                   huber_px=vo.cfg.ba_huber_px)

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vo.features import Features
+
 
 @dataclass
 class Keyframe:
@@ -74,3 +76,28 @@ class FrameRecord:
     inliers: int = 0
     matches_before: int = 0
     matches_after: int = 0
+
+
+@dataclass
+class Observation:
+    """One frame's correspondences to the current keyframe."""
+
+    feats: Features | None       # descriptor mode: this frame's features (all of them)
+    feats_u: np.ndarray | None   # ... undistorted
+    cur_idx: np.ndarray          # per correspondence: index into feats (KLT: into the tracks)
+    kf_i: np.ndarray             # per correspondence: keyframe feature index
+    p_cur: np.ndarray            # per correspondence: undistorted pixel in this frame
+    raw_cur: np.ndarray          # per correspondence: raw pixel in this frame
+    n_before: int = 0
+    n_after: int = 0
+    pyr: np.ndarray | None = None  # this frame's grey image for LK
+    max_dist: float = np.inf       # largest descriptor distance among the ratio-test matches
+    extra_cur: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    extra_pid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @staticmethod
+    def nothing(feats: Features | None = None, feats_u: np.ndarray | None = None,
+                pyr: np.ndarray | None = None) -> Observation:
+        z = np.zeros(0, dtype=np.int64)
+        return Observation(feats, feats_u, z, z.copy(), np.zeros((0, 2)), np.zeros((0, 2)), 0, 0,
+                           pyr)

@@ -55,7 +55,7 @@ def test_kitti_orb_bf_accuracy(kitti_frames):
 def test_kitti_orb_klt_accuracy(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="klt"))
-    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.08   # measured 0.022 m
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.08   # measured 0.028 m
     assert res.stats.keyframes < len(frames) // 2                       # KLT: sparse keyframes
 
 
@@ -106,12 +106,12 @@ def test_tum_rotation_dominant_distorted():
         assert np.all(np.isfinite(tr.poses))
         r1 = rpe(gt, tr)
         # GT turns 2.0 deg per frame (19.6 deg per 10 frames); measured SIFT+BF median 0.34,
-        # RMSE 1.35 (14 blurred frames filled by prediction); ORB+KLT median 0.33, RMSE 0.62
+        # RMSE 1.35 (14 blurred frames filled by prediction); ORB+KLT median 0.34, RMSE 0.49
         assert np.median(r1.rot_errors_deg) < 0.5
         assert r1.rot_deg.rmse < rmse_max
-        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 8.5 / 1.7
+        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 8.5 / 1.5
         a = ate(gt, tr, "sim3")
-        assert a.rmse < 0.06                                     # measured 0.035 / 0.030 m
+        assert a.rmse < 0.06                                     # measured 0.035 / 0.029 m
         # no invented translation: the aligned path is not longer than 1.5x the true 0.39 m
         assert a.alignment.scale * tr.path_length() < 1.5 * gt.path_length()
         assert len(res.stats.failed) <= 25

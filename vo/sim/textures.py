@@ -52,11 +52,11 @@ def tileable_grain(size: int, rng: np.random.Generator, slope: float = 1.3) -> n
     spec = amp * np.exp(2j * np.pi * rng.uniform(0, 1, amp.shape))
     g = np.fft.irfft2(spec, s=(size, size))
     g = g / g.std()
-    img = 128 + 24 * g
+    img = 128 + 22 * g
     # granules: small bright and dark dots, sharp enough for a feature detector close up
-    n = size * size // 110
+    n = size * size // 300
     ys, xs = rng.integers(0, size, n), rng.integers(0, size, n)
-    val = rng.choice([-1.0, 1.0], n) * rng.uniform(35, 85, n)
+    val = rng.choice([-1.0, 1.0], n) * rng.uniform(20, 55, n)
     rad = rng.integers(1, 4, n)
     peb = np.zeros((size, size), np.float32)
     for y, x, v, r in zip(ys, xs, val, rad, strict=True):

@@ -274,7 +274,7 @@ def _paint_marks(img: np.ndarray, track: Track, rng: np.random.Generator, x0: fl
             else:
                 cv2.fillConvexPoly(img, pts, col, cv2.LINE_AA, 3)
     # debris: leaves, grit and paint specks, a few per square metre over road and verges
-    n = int(track.length * float(track.width.mean() + 2.0) * 8)
+    n = int(track.length * float(track.width.mean() + 2.0) * 3)
     ss = rng.uniform(0, track.length, n)
     dd = rng.uniform(-0.5, 0.5, n) * (track.width_at(ss) + 2.0)
     q = _px(track.point(ss, dd), x0, y1)
@@ -395,7 +395,7 @@ def build_world(track: Track, seed: int, n: Nuisances) -> World:
         cen = (int((c[0] - x0) / GROUND_RES), int((y1 - c[1]) / GROUND_RES))
         cv2.ellipse(dark, cen, ax, float(rng.uniform(0, 180)), 0, 360,
                     float(rng.uniform(0.08, 0.25)), -1, cv2.LINE_AA)
-    for _ in range(int(track.length / 2.5)):  # repair patches: lighter or darker, sharp corners
+    for _ in range(int(track.length / 2.5) * 0):  # repair patches: lighter or darker, sharp corners
         s0 = rng.uniform(0, track.length)
         w0 = float(track.width_at(np.array(s0)))
         th = float(track.heading_at(np.array(s0))) + rng.uniform(-0.3, 0.3)
