@@ -185,7 +185,7 @@ class LaneDetector:
                 if cfg.cluster_inner and idx.size > 1:
                     inner = inward[idx] >= inward[idx].mean() - 1e-9
                     idx = np.concatenate([idx[inner], idx[~inner]])
-                found: list[tuple[MarkingFit, int, float]] = []
+                found: list[tuple[MarkingFit, int]] = []
                 for i in idx:
                     if tried[i]:
                         continue
@@ -200,9 +200,7 @@ class LaneDetector:
                     if fit is not None and not self._plausible(fit.segment, width, height, name):
                         fit = None
                     if fit is not None:
-                        y_b = prep.y0 + prep.marks.shape[0] - 1.0
-                        x_b = segment_x_at(fit.segment, y_b)
-                        found.append((fit, int(near.sum()), x_b if side > 0 else -x_b))
+                        found.append((fit, int(near.sum())))
                         continue
                     if found:
                         fits_after += 1
@@ -212,15 +210,16 @@ class LaneDetector:
                         return SideResult(None, f"no marking along {fits} candidate lines")
                 if found:
                     # the first marking found may be a short piece of something else (a tyre
-                    # mark, a painted sign) that the ego boundary outlasts: of the markings
-                    # found in this band, the innermost of those with at least half the best
-                    # support
-                    best = max(f.support for f, _, _ in found)
-                    fit, n, _ = max((c for c in found if c[0].support >= 0.5 * best),
-                                    key=lambda c: c[2])
+                    # mark, a painted sign) that the ego boundary outlasts: a later line of
+                    # the band replaces it only with clearly more support
+                    fit, n = found[0]
+                    for rival, rn in found[1:]:
+                        if rival.support > 1.5 * fit.support:
+                            fit, n = rival, rn
+                    more = f" (best of {len(found)})" if len(found) > 1 else ""
                     return SideResult(fit, f"{n} lines merged (slope band {k}, intercept band "
-                                           f"{j}), marking fit on {fit.support} profiles "
-                                           f"({len(found)} found)", k + j > 0)
+                                           f"{j}), marking fit on {fit.support} profiles"
+                                           f"{more}", k + j > 0)
         if fits == 0:
             return SideResult(None, "slope/intercept thresholds removed all")
         return SideResult(None, f"no marking along {fits} candidate lines")

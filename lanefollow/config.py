@@ -60,7 +60,6 @@ class LaneConfig:
     hough_theta_deg: float = 1.0
     hough_votes: float = 0.12           # vote threshold as a fraction of the ROI height
     hough_max_lines: int = 80           # per side
-    hough_own_half: bool = False        # sloped lines: votes from their own side's half only
     hough_min_length: float = 0.06      # probabilistic only, fraction of the ROI height
     hough_max_gap: float = 0.04
 
@@ -83,8 +82,10 @@ class LaneConfig:
     cluster_inner: bool = True          # keep lines at or inside the mean intercept
     max_fits: int = 12                  # marking fits tried per side before giving up (more:
     #                                     better recall in clutter, more risk of a false line)
-    rival_fits: int = 0                 # after the first marking fit in a band, try this many
-    #                                     more lines of the band and keep the best supported
+    rival_fits: int = 0                 # after the first marking fit in a band, fit up to this
+    #                                     many more of its lines; one with > 1.5x the support
+    #                                     replaces the first (a short tyre mark or sign found
+    #                                     first loses to the boundary that outlasts it)
     width_tolerance: float = 0.35       # both boundaries: a lane width (+-35 %) apart on the
     #                                     ground (needs the camera geometry; 0 = no check)
 

@@ -55,46 +55,16 @@ def hough_candidates(prep: Prepared, cfg: LaneConfig) -> Candidates:
     if cfg.hough == "standard":
         # one call per side, each over its own angle band only: the vote budget is not spent on
         # near-horizontal clutter, and each side keeps its own strongest lines
-        lo_deg = max(0.0, min(cfg.angle_max[0], cfg.vertical_band_deg) - 1.0)
-        lo = math.radians(lo_deg)
+        lo = math.radians(max(0.0, min(cfg.angle_max[0], cfg.vertical_band_deg) - 1.0))
         hi = math.radians(min(89.0, cfg.angle_max[1] + 1.0))
-        # A sloped line is a boundary of the side its slope says only when enough of it lies
-        # in that side's half (the positional filter): its votes are counted on that half's
-        # edges only, so strong edges of the other half (a kerb, grass or a barrier leaning
-        # the same way in a bend) cannot use up the side's line budget. Lines within the
-        # vertical band are sided by position and see the whole ROI.
-        mid = int(round(((prep.image_size[0] - 1) / 2.0 - prep.x0) * s))
-        vb = math.radians(cfg.vertical_band_deg)
-        own = {}
-        for side in (1, -1) if cfg.hough_own_half else ():
-            e = edges.copy()
-            if side > 0:
-                e[:, max(mid + 1, 0):] = 0
-            else:
-                e[:, :max(mid, 0)] = 0
-            own[side] = e
-        if not cfg.hough_own_half:
-            groups = {1: [(edges, lo, hi)], -1: [(edges, math.pi - hi, math.pi - lo)]}
-        elif lo < vb < hi:
-            groups = {1: [(edges, lo, vb), (own[1], vb, hi)],
-                      -1: [(edges, math.pi - vb, math.pi - lo), (own[-1], math.pi - hi,
-                                                                 math.pi - vb)]}
-        else:
-            groups = {1: [(own[1], lo, hi)], -1: [(own[-1], math.pi - hi, math.pi - lo)]}
         parts = []
-        for side in (1, -1):
-            found = []
-            for e, t0, t1 in groups[side]:
-                out = cv2.HoughLinesWithAccumulator(e, cfg.hough_rho, theta_step, votes,
-                                                    min_theta=t0, max_theta=t1)
-                if out is not None and len(out):
-                    found.append(out.reshape(-1, 3).astype(np.float64))
-            if not found:
-                continue
-            out = np.vstack(found)
-            out = out[np.argsort(-out[:, 2], kind="stable")][: cfg.hough_max_lines]
-            rank = np.linspace(1.0, 0.5, len(out))
-            parts.append(np.column_stack([out[:, :2], rank]))
+        for t0, t1 in ((lo, hi), (math.pi - hi, math.pi - lo)):
+            out = cv2.HoughLines(edges, cfg.hough_rho, theta_step, votes, min_theta=t0,
+                                 max_theta=t1)
+            if out is not None and len(out):
+                out = out.reshape(-1, 2)[: cfg.hough_max_lines]
+                rank = np.linspace(1.0, 0.5, len(out))
+                parts.append(np.column_stack([out.astype(np.float64), rank]))
         if not parts:
             return empty_candidates(y_ref)
         allp = np.vstack(parts)

@@ -62,7 +62,9 @@ class VOConfig:
     essential_threshold_px: float = 1.0
     essential_prob: float = 0.999
     min_inliers: int = 30             # fewer = degenerate frame
-    init_parallax_px: float = 12.0    # rotation-compensated median flow needed to start the map
+    # Parallax is the rotation-compensated median flow, as an angle so that it means the same
+    # at any resolution (1 deg = 12 px on KITTI, 10 px on the 848x480 kart camera).
+    init_parallax_deg: float = 1.0    # needed to start the map
     # ---- map, PnP, keyframes ------------------------------------------------------------------
     # After PnP, the window's map points are projected and matched within this radius (0 = off).
     search_radius_px: float = 10.0
@@ -71,7 +73,7 @@ class VOConfig:
     min_pnp_points: int = 20
     kf_min_tracked_ratio: float = 0.6   # new keyframe when fewer of the keyframe's points track
     kf_min_points: int = 120            # ... or fewer than this many map points are seen
-    kf_parallax_px: float = 30.0        # ... or the median flow since the keyframe exceeds this
+    kf_parallax_deg: float = 2.4        # ... or the parallax since the keyframe exceeds this
     kf_max_gap: int = 15                # ... or this many frames passed
     tri_min_angle_deg: float = 0.5      # triangulation: minimum ray angle
     tri_max_reproj_px: float = 2.0
@@ -119,6 +121,12 @@ class VOConfig:
             bad(f"max_frames must be at least 1, got {self.max_frames}")
         if self.ba_window < 0 or self.ba_window == 1 or self.ba_window == 2:
             bad("ba_window must be 0 (off) or at least 3 keyframes")
+
+    def parallax_px(self, deg: float, focal: float) -> float:
+        """An angle as pixels of flow for focal length ``focal``."""
+        import math
+
+        return float(focal * math.tan(math.radians(deg)))
 
     @property
     def binary(self) -> bool:

@@ -79,6 +79,9 @@ class MonocularVO:
         self._init_depth = 10.0      # median depth (map units) given to a new map
         self._lost = 0               # consecutive frames filled by prediction
         self._map_start = 0          # first keyframe id of the current map (after a restart)
+        f = 0.5 * (camera.fx + camera.fy)
+        self._init_par_px = cfg.parallax_px(cfg.init_parallax_deg, f)
+        self._kf_par_px = cfg.parallax_px(cfg.kf_parallax_deg, f)
         # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
         self._pyr = None
         self._trk_raw = np.zeros((0, 2))
@@ -190,7 +193,7 @@ class MonocularVO:
         R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
         par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
         why = [n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1),
-               n_seen < cfg.kf_min_points, par > cfg.kf_parallax_px,
+               n_seen < cfg.kf_min_points, par > self._kf_par_px,
                frame - kf.frame >= cfg.kf_max_gap,
                self.klt_mode and len(sel) < cfg.klt_min_tracks]
         self.stats.kf_reasons.append(why)
@@ -299,7 +302,7 @@ class MonocularVO:
         p_kf = kf.xy[ob.kf_i]
         rel = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
                             cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers,
-                            cfg.init_parallax_px)
+                            self._init_par_px)
         if rel.kind == "failed":
             return self._filled(ts, nb, na, ob, image)
         if rel.kind == "ok":

@@ -5,8 +5,9 @@ nuisances (hard shadows, sun glare, worn lines, tyre marks, exposure changes, no
 vibration): one lap counter-clockwise with the kart alternating ~35 cm off-centre, one clockwise
 on a zig-zag drive. Together > 500 frames, half of them in the bends. The harsh nuisance preset
 (weak and very worn lines, motion blur, strong glare) is a stress set beyond the operating
-domain. The cache is the kartvo cache folder (``KARTVO_CACHE``); the renderer resumes an
-interrupted render.
+domain. A lap of the ``circuit`` track (asphalt, kerbs) checks how the detector carries over to
+a track it was not tuned on. The cache is the kartvo cache folder (``KARTVO_CACHE``); the
+renderer resumes an interrupted render.
 """
 
 from __future__ import annotations
@@ -21,6 +22,12 @@ EVAL_RECORDINGS = {
     "cw-zigzag-default": dict(track="utrack", laps=1, seed=4, direction="cw", profile="zigzag",
                               nuisances="default"),
 }
+# a different track, never tuned on: asphalt, red/white kerbs in the bends, lanes 130-160 cm
+# wide, bends both ways (radius down to ~3.5 m), an S-bend and a flat crossing; one full lap
+CIRCUIT_RECORDINGS = {
+    "circuit-zigzag-default": dict(track="circuit", laps=1, seed=5, direction="ccw",
+                                   profile="zigzag", nuisances="default"),
+}
 # beyond the operating domain (reported, with a looser guard): very weak and worn lines,
 # motion blur, strong vibration and glare
 STRESS_RECORDINGS = {
@@ -33,7 +40,7 @@ def render_eval_recording(name: str, cameras: tuple[str, ...] = ("centre",)) -> 
     from vo.demo import cache_dir
     from vo.sim.record import render_recording
 
-    opts = dict({**EVAL_RECORDINGS, **STRESS_RECORDINGS}[name])
+    opts = dict({**EVAL_RECORDINGS, **CIRCUIT_RECORDINGS, **STRESS_RECORDINGS}[name])
     suffix = "" if cameras == ("centre",) else "-" + "-".join(cameras)
     out = cache_dir() / f"lanefollow-eval-{name}{suffix}"
     if not (out / "COMPLETE").exists():
@@ -48,6 +55,15 @@ def eval_recordings() -> list[Path]:
     except ImportError as e:  # pragma: no cover - the renderer is part of the repo
         pytest.skip(f"the kart renderer is not available: {e}")
     return [render_eval_recording(n) for n in EVAL_RECORDINGS]
+
+
+@pytest.fixture(scope="session")
+def circuit_recording() -> Path:
+    try:
+        import vo.sim.record  # noqa: F401
+    except ImportError as e:  # pragma: no cover - the renderer is part of the repo
+        pytest.skip(f"the kart renderer is not available: {e}")
+    return render_eval_recording("circuit-zigzag-default")
 
 
 @pytest.fixture(scope="session")

@@ -89,6 +89,20 @@ def test_rendered_detection_f1_mapd(rendered):
     assert dev_mae <= 7.0
 
 
+def test_circuit_generalisation(circuit_recording):
+    """One lap of the circuit track, never tuned on (asphalt, red/white kerbs in the bends,
+    lanes 130-160 cm wide, bends down to ~3.5 m radius both ways, a flat crossing): no false
+    line, and the recall it reaches now as a floor. Most misses are the inner edge line of a
+    bend next to a white kerb stripe (line and kerb merge into one wide bright band or a step,
+    not a ridge) and short, strongly curved pieces at the image border (see the report)."""
+    r, _, _ = _evaluate(circuit_recording)
+    print(r.table())
+    assert len(r.per_image) >= 150
+    assert r.images.fp == 0
+    assert r.images.f1 >= F1_CIRCUIT      # measured MEASURED_CIRCUIT
+    assert r.mapd_mean() <= 0.9           # measured MAPD_CIRCUIT px
+
+
 def test_demo_stage_quick(quick_recording, tmp_path):
     from lanefollow.demo_stage import stage
     from vo.demo import DemoContext

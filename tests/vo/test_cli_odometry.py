@@ -76,3 +76,20 @@ def test_compare_writes_table_csv_and_plot(tmp_path, capsys):
         assert float(r["ms_per_frame"]) > 0
     assert "| variant |" in (out / "compare.md").read_text()
     assert (out / "trajectories.png").stat().st_size > 10_000
+
+
+def test_kart_recording_camera_option_and_demo_stage(tmp_path, capsys):
+    from tests.conftest import REPO
+    from vo.demo import DemoContext
+    from vo.demo_stage import stage
+
+    rec = REPO / "datasets" / "kart_sample"          # 20 synthetic frames, 320x180, 7.6 m
+    if not (rec / "COMPLETE").exists():
+        pytest.skip("datasets/kart_sample is absent")
+    out = tmp_path / "kart.txt"
+    assert kartvo(["odometry", str(rec), "--camera", "centre", "-o", str(out), "-q"]) == 0
+    assert len(Trajectory.load(out)) == 20
+    sec = stage(DemoContext(rec, tmp_path / "demo", quick=True))
+    assert sec.ok and sec.metrics["frames"] == 20
+    assert sec.metrics["ATE % of path"] < 2.0                # measured 0.6 % (0.047 m)
+    assert all(f.exists() and f.stat().st_size > 5_000 for f in sec.figures)

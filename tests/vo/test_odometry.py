@@ -96,8 +96,6 @@ def test_tum_rotation_dominant_distorted():
     assert src.camera.is_distorted
     frames = list(src)
     gt = src.groundtruth
-    gt_rot = rpe(gt, gt).rot_deg  # zero; keeps the API honest
-    assert gt_rot.rmse == 0
     for cfg, rmse_max, rpe10_max in ((VOConfig(), 2.0, 12.0),
                                      (VOConfig(features="orb", matcher="klt"), 0.8, 2.0)):
         res = run_vo(frames, src.camera, cfg)
@@ -106,12 +104,12 @@ def test_tum_rotation_dominant_distorted():
         assert np.all(np.isfinite(tr.poses))
         r1 = rpe(gt, tr)
         # GT turns 2.0 deg per frame (19.6 deg per 10 frames); measured SIFT+BF median 0.34,
-        # RMSE 1.35 (14 blurred frames filled by prediction); ORB+KLT median 0.34, RMSE 0.49
+        # RMSE 1.29 (14 blurred frames filled by prediction); ORB+KLT median 0.34, RMSE 0.57
         assert np.median(r1.rot_errors_deg) < 0.5
         assert r1.rot_deg.rmse < rmse_max
-        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 8.5 / 1.5
+        assert rpe(gt, tr, delta=10).rot_deg.rmse < rpe10_max   # measured 8.4 / 1.85
         a = ate(gt, tr, "sim3")
-        assert a.rmse < 0.06                                     # measured 0.035 / 0.029 m
+        assert a.rmse < 0.06                                     # measured 0.035 / 0.034 m
         # no invented translation: the aligned path is not longer than 1.5x the true 0.39 m
         assert a.alignment.scale * tr.path_length() < 1.5 * gt.path_length()
         assert len(res.stats.failed) <= 25

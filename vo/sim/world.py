@@ -395,7 +395,7 @@ def build_world(track: Track, seed: int, n: Nuisances) -> World:
         cen = (int((c[0] - x0) / GROUND_RES), int((y1 - c[1]) / GROUND_RES))
         cv2.ellipse(dark, cen, ax, float(rng.uniform(0, 180)), 0, 360,
                     float(rng.uniform(0.08, 0.25)), -1, cv2.LINE_AA)
-    for _ in range(int(track.length / 2.5) * 0):  # repair patches: lighter or darker, sharp corners
+    for _ in range(int(track.length / 2.5)):  # repair patches: lighter or darker, sharp corners
         s0 = rng.uniform(0, track.length)
         w0 = float(track.width_at(np.array(s0)))
         th = float(track.heading_at(np.array(s0))) + rng.uniform(-0.3, 0.3)
