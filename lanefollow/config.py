@@ -82,7 +82,7 @@ class LaneConfig:
     cluster_inner: bool = True          # keep lines at or inside the mean intercept
     max_fits: int = 12                  # marking fits tried per side before giving up (more:
     #                                     better recall in clutter, more risk of a false line)
-    rival_fits: int = 0                 # after the first marking fit in a band, fit up to this
+    rival_fits: int = 3                 # after the first marking fit in a band, fit up to this
     #                                     many more of its lines; one with > 1.5x the support
     #                                     replaces the first (a short tyre mark or sign found
     #                                     first loses to the boundary that outlasts it)

@@ -41,4 +41,6 @@ def progress(it: Iterable[T], total: int | None = None, desc: str = "", unit: st
     except ImportError:  # pragma: no cover
         yield from it
         return
-    yield from tqdm(it, total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=False)
+    # disable=None: no bar when stderr is not a terminal (logs and CI stay readable)
+    yield from tqdm(it, total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=False,
+                    disable=None, mininterval=0.5)

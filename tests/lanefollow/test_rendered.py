@@ -80,7 +80,7 @@ def test_rendered_detection_f1_mapd(rendered):
           f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
     assert fp == 0 and precision == 1.0
-    assert f1 >= 0.955         # measured 0.964 (target 0.99 not reached: see the report)
+    assert f1 >= 0.965         # measured 0.971 (target 0.99 not reached: see the report)
     assert mapd <= 0.75        # measured 0.66 px (target <= 1.0 px)
     # the seed's image-bottom estimate is exact only on a straight with the kart heading along
     # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's
@@ -99,8 +99,8 @@ def test_circuit_generalisation(circuit_recording):
     print(r.table())
     assert len(r.per_image) >= 150
     assert r.images.fp == 0
-    assert r.images.f1 >= F1_CIRCUIT      # measured MEASURED_CIRCUIT
-    assert r.mapd_mean() <= 0.9           # measured MAPD_CIRCUIT px
+    assert r.images.f1 >= 0.71            # measured 0.724 (398 frames, recall 0.568)
+    assert r.mapd_mean() <= 0.9           # measured 0.83 px
 
 
 def test_demo_stage_quick(quick_recording, tmp_path):

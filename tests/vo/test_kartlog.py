@@ -91,3 +91,25 @@ def test_committed_sample_reads():
     assert all(e["left"] is not None and e["right"] is not None for e in src.lanes)
     side = open_source(sample, cam="left")
     assert next(iter(side)).image.shape == (90, 160, 3)
+
+
+def test_committed_sample_matches_the_renderer():
+    """The sample is what this renderer draws (regenerate it — CARD.md — after world changes)."""
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    from vo.sim.nuisances import Nuisances
+    from vo.sim.scene import SIM_VERSION, make_scene
+
+    sample = Path(__file__).resolve().parents[2] / "datasets" / "kart_sample"
+    st = json.loads((sample / "recording.json").read_text())["settings"]
+    assert st["sim_version"] == SIM_VERSION, "datasets/kart_sample is from another sim_version"
+    sc = make_scene(track=st["track"], laps=st["laps"], seed=st["seed"], fps=st["fps"],
+                    speed=st["speed"], width=st["width"], height=st["height"],
+                    max_frames=st["max_frames"], nuisances=Nuisances(**st["nuisances"]))
+    for cam in ("centre", "right"):
+        a = sc.render(11, cam).astype(np.int16)
+        b = cv2.imread(str(sample / cam / "images" / "000011.png")).astype(np.int16)
+        assert np.abs(a - b).mean() < 0.5

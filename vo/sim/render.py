@@ -22,7 +22,8 @@ import numpy as np
 
 from vo.camera import PinholeCamera
 from vo.sim.rig import CameraSpec, rot_z
-from vo.sim.world import DETAIL_RES, DETAIL_SIZE, GROUND_RES, WALL_RES, ZMAX, World
+from vo.sim.walls import WALL_RES, ZMAX
+from vo.sim.world import DETAIL_RES, DETAIL_SIZE, GROUND_RES, World
 
 BIN_PX = 0.75       # azimuth bin width in pixels (of the camera's focal length)
 FAR = 1.0e3         # distance used where no wall is hit
