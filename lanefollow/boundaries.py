@@ -7,7 +7,10 @@ half), then slope (angle) and intercept thresholds, each tried in a narrow band 
 step by step up to a maximum; a side with no survivor at the widest band has no boundary in this
 frame. Survivors at or inside the mean intercept (towards the image centre) are kept, which drops
 near-by parallel edges such as the far edge of the marking, road edges and barrier bases; the
-strongest of them, averaged with its near-duplicates, seeds the marking fit.
+strongest of them, averaged with its near-duplicates, seeds the marking fit. When that first fit
+is short, up to ``rival_fits`` further lines of the same band are fitted too, and one with more
+than 1.5 times its support replaces it (a tyre mark or painted sign found first loses to the
+boundary that outlasts it).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from lanefollow.lines import (
     segment_x_at,
 )
 from lanefollow.preprocess import Prepared, Preprocessor
-from lanefollow.ridge import MarkingFit, fit_marking
+from lanefollow.ridge import MAX_PROFILES, MarkingFit, fit_marking
 
 MIN_IMAGE_SIDE = 16
 
@@ -189,7 +192,9 @@ class LaneDetector:
                 for i in idx:
                     if tried[i]:
                         continue
-                    if found and len(found) + fits_after >= 1 + cfg.rival_fits:
+                    if found and (len(found) + fits_after >= 1 + cfg.rival_fits
+                                  or 1.5 * found[0][0].support >= MAX_PROFILES):
+                        # enough rivals tried, or the first fit is as long as a fit gets
                         break
                     near = self._near(cands, int(i), width, prep.marks.shape[0]) & sel
                     tried |= near
