@@ -75,6 +75,15 @@ class VOConfig:
     kf_min_points: int = 120            # ... or fewer than this many map points are seen
     kf_parallax_deg: float = 2.4        # ... or the parallax since the keyframe exceeds this
     kf_max_gap: int = 15                # ... or this many frames passed
+    # The point-count and gap rules only fire once the parallax since the keyframe reaches
+    # kf_min_parallax_deg: at 30 fps on the kart (6.7 cm between frames) a keyframe per frame
+    # triangulates almost nothing from the tiny baselines and the map starves (1510 keyframes of
+    # 1524 frames, ATE 12-15 %); gated, 150 frames: 22 keyframes, ATE 0.11 % of the path. Frames
+    # in between are tracked against the map by PnP. 0.3 deg keeps KITTI ORB+BF at 0.08 m
+    # (1.0 deg: 0.35 m, 0.5 deg: 0.145 m). Below kf_critical_points seen map points a keyframe
+    # is made regardless (tracking about to fail).
+    kf_min_parallax_deg: float = 0.3
+    kf_critical_points: int = 40
     tri_min_angle_deg: float = 0.5      # triangulation: minimum ray angle
     tri_max_reproj_px: float = 2.0
     # ---- bundle adjustment ------------------------------------------------------------------

@@ -43,9 +43,13 @@ class DemoSection:
 
 
 def cache_dir() -> Path:
+    """Where rendered recordings are cached: ``$KARTVO_CACHE`` or ``~/.cache/kartvo``, one
+    sub-folder per renderer version so a change to the world never reuses stale renders."""
+    from vo.sim.scene import SIM_VERSION
+
     base = os.environ.get("KARTVO_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "kartvo")
-    return Path(base)
+    return Path(base) / f"sim-v{SIM_VERSION}"
 
 
 def ensure_recording(quick: bool = False) -> Path:

@@ -82,6 +82,7 @@ class MonocularVO:
         f = 0.5 * (camera.fx + camera.fy)
         self._init_par_px = cfg.parallax_px(cfg.init_parallax_deg, f)
         self._kf_par_px = cfg.parallax_px(cfg.kf_parallax_deg, f)
+        self._kf_min_par_px = cfg.parallax_px(cfg.kf_min_parallax_deg, f)
         # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
         self._pyr = None
         self._trk_raw = np.zeros((0, 2))
@@ -192,10 +193,15 @@ class MonocularVO:
         self._remember(frame, T)
         R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
         par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
-        why = [n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1),
-               n_seen < cfg.kf_min_points, par > self._kf_par_px,
-               frame - kf.frame >= cfg.kf_max_gap,
-               self.klt_mode and len(sel) < cfg.klt_min_tracks]
+        # point-count / gap rules wait for enough parallax to triangulate new points
+        enough = par >= self._kf_min_par_px
+        n_trk = len(sel)
+        why = [enough and n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1),
+               enough and n_seen < cfg.kf_min_points, par > self._kf_par_px,
+               enough and frame - kf.frame >= cfg.kf_max_gap,
+               self.klt_mode and n_trk < (cfg.klt_min_tracks if enough
+                                          else cfg.klt_min_tracks // 2),
+               n_seen < cfg.kf_critical_points]
         self.stats.kf_reasons.append(why)
         make_kf = any(why)
         if make_kf:

@@ -79,9 +79,11 @@ def test_rendered_detection_f1_mapd(rendered):
           f"deviation MAE {dev_mae:.2f} cm over {len(devs)} frames ({dev_straight:.2f} cm on the "
           f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
-    assert fp == 0 and precision == 1.0
-    assert f1 >= 0.965         # measured 0.971 (target 0.99 not reached: see the report)
-    assert mapd <= 0.75        # measured 0.66 px (target <= 1.0 px)
+    # labels null a boundary shorter than 5 % of the image height (a corner sliver, sim v5): the
+    # detector's wrong lines on 4 such slivers now count as false positives
+    assert precision >= 0.99   # measured 0.992 (4 FP)
+    assert f1 >= 0.975         # measured 0.979 (target 0.99 not reached: see notes/STATUS.md)
+    assert mapd <= 0.75        # measured 0.64 px (target <= 1.0 px)
     # the seed's image-bottom estimate is exact only on a straight with the kart heading along
     # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's
     # reference point) by 0.6 m x tan(error), e.g. 10 cm at 10 degrees on the zig-zag
@@ -98,9 +100,11 @@ def test_circuit_generalisation(circuit_recording):
     r, _, _ = _evaluate(circuit_recording)
     print(r.table())
     assert len(r.per_image) >= 150
-    assert r.images.fp == 0
-    assert r.images.f1 >= 0.71            # measured 0.724 (398 frames, recall 0.568)
-    assert r.mapd_mean() <= 0.9           # measured 0.83 px
+    # sim v5 labels null corner slivers (< 5 % of the image height): 10 wrong lines the
+    # detector draws on such slivers count as false positives now
+    assert r.images.precision >= 0.96     # measured 0.963
+    assert r.images.f1 >= 0.79            # measured 0.795 (398 frames, recall 0.677)
+    assert r.mapd_mean() <= 0.85          # measured 0.78 px
 
 
 def test_demo_stage_quick(quick_recording, tmp_path):

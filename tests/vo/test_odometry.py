@@ -128,3 +128,39 @@ def test_black_frame_is_filled_and_reported(kitti_frames):
         assert res.stats.status[15] == "filled"
         gt = src.groundtruth.subset(np.arange(30))
         assert ate(gt, res.trajectory, "sim3").rmse < 0.1
+
+
+# ---- kart at the renderer's default 30 frames/s (6.7 cm between frames) -------------------
+KART30 = dict(track="utrack", laps=0.5, seed=2, cameras=("centre",), fps=30, speed=2.0,
+              max_frames=150)
+
+
+@pytest.fixture(scope="module")
+def kart30():
+    try:
+        from vo.sim.record import render_recording
+    except ImportError as e:  # pragma: no cover - the renderer is part of the repo
+        pytest.skip(f"the kart renderer is not available: {e}")
+    from vo.demo import cache_dir
+
+    out = cache_dir() / "vo-kart30-utrack-s2-150"
+    if not (out / "COMPLETE").exists():
+        render_recording(out=out, progress=False, **KART30)
+    src = open_source(out, cam="centre")
+    return src, list(src)
+
+
+@pytest.mark.parametrize("features,matcher,max_kf", [("sift", "bf", 0.25),
+                                                     ("orb", "klt", 0.25)])
+def test_kart_30fps_sparse_keyframes(kart30, features, matcher, max_kf):
+    # before the parallax gate: a keyframe on almost every frame, the map starved on tiny
+    # baselines (1510 keyframes of 1524 frames, ATE 12-15 % of the path; 147 of these 150)
+    src, frames = kart30
+    res = run_vo(frames, src.camera, VOConfig(features=features, matcher=matcher))
+    gt = src.groundtruth
+    assert len(res.trajectory) == len(gt) == 150
+    e = ate(gt, res.trajectory, "sim3").rmse
+    assert 100 * e / gt.path_length() <= 0.5       # measured 0.11 % (sift), 0.09 % (klt)
+    assert res.stats.keyframes <= max_kf * len(frames)   # measured 22 / 150, 13 / 150
+    assert len(res.stats.failed) == 0
+    assert res.stats.status.count("tracked") >= len(frames) // 2

@@ -12,7 +12,10 @@ Rule for one ego-lane boundary in one image (documented in datasets/kart_sample/
    near-straight part of a curve).
 3. An end where the painted line leaves the image is moved onto the image border. Endpoints
    are ordered bottom point first (y1 >= y2).
-4. ``null`` when fewer than two points are visible or the segment is shorter than 8 px.
+4. ``null`` when fewer than two points are visible or the segment is shorter than
+   ``MIN_LABEL_FRAC`` of the image height (24 px at 480) or 8 px: a sliver at the image corner
+   spans too few rows to give a direction, which is the "not measurable" of the real-data
+   labelling rule (../shared/data/lanes_udacity_p1/LABELS.md).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from vo.sim.track import Track
 LABEL_STEP = 0.005
 LABEL_RANGE_H = 40.0     # segment top at most this many camera heights ahead (7.6 m at 19 cm)
 STRAIGHT_TOL_PX = 0.5
+MIN_LABEL_FRAC = 0.05    # shortest labelled segment, as a fraction of the image height
 
 
 def boundary_s_d(track: Track, s: float, sigma: int, lane: int, side: str,
@@ -141,7 +145,7 @@ def label_segment(track: Track, world_painted, T_wc: np.ndarray, cam: PinholeCam
             pt = _extend_to_border(pt, P[nb], cam, max_px=float(np.hypot(*(uv[outer] - pt))) + 1.0)
         ends_.append(pt)
     a, b = ends_
-    if np.hypot(*(b - a)) < 8.0:
+    if np.hypot(*(b - a)) < max(8.0, MIN_LABEL_FRAC * cam.height):
         return None
     if a[1] < b[1]:
         a, b = b, a

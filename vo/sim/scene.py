@@ -18,7 +18,7 @@ from vo.sim.world import World, get_world
 
 # Bump when the world or the renderer changes the pixels: a folder rendered by another version
 # then counts as "other settings" and is not resumed with mismatching frames.
-SIM_VERSION = 4
+SIM_VERSION = 5
 
 
 @dataclass
