@@ -78,7 +78,7 @@ class VOConfig:
     # The point-count and gap rules only fire once the parallax since the keyframe reaches
     # kf_min_parallax_deg: at 30 fps on the kart (6.7 cm between frames) a keyframe per frame
     # triangulates almost nothing from the tiny baselines and the map starves (1510 keyframes of
-    # 1524 frames, ATE 12-15 %); gated, 150 frames: 22 keyframes, ATE 0.11 % of the path. Frames
+    # 1524 frames, ATE 12-15 %); gated, 150 frames: 17 keyframes, ATE 0.13 % of the path. Frames
     # in between are tracked against the map by PnP. 0.3 deg keeps KITTI ORB+BF at 0.08 m
     # (1.0 deg: 0.35 m, 0.5 deg: 0.145 m). Below kf_critical_points seen map points a keyframe
     # is made regardless (tracking about to fail).

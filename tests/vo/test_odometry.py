@@ -160,7 +160,7 @@ def test_kart_30fps_sparse_keyframes(kart30, features, matcher, max_kf):
     gt = src.groundtruth
     assert len(res.trajectory) == len(gt) == 150
     e = ate(gt, res.trajectory, "sim3").rmse
-    assert 100 * e / gt.path_length() <= 0.5       # measured 0.11 % (sift), 0.09 % (klt)
-    assert res.stats.keyframes <= max_kf * len(frames)   # measured 22 / 150, 13 / 150
+    assert 100 * e / gt.path_length() <= 0.5       # measured 0.13 % (sift), 0.10 % (klt)
+    assert res.stats.keyframes <= max_kf * len(frames)   # measured 17 / 150, 16 / 150
     assert len(res.stats.failed) == 0
     assert res.stats.status.count("tracked") >= len(frames) // 2
