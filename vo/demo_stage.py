@@ -8,20 +8,13 @@ import time
 
 from vo.demo import DemoContext, DemoSection
 
-MAX_FRAMES = 300        # at most this many frames ...
+# The whole two-lap recording (about 500 frames, ~45 s on 2 cores): a fixed frame count keeps the
+# report the same on every machine; the quick demo (tests) takes the first 40.
 MAX_FRAMES_QUICK = 40
-TIME_BUDGET_S = 30.0    # ... and no more VO time than this (the stage must stay under ~40 s)
-
-
-def _budgeted(frames, seconds: float):
-    t0 = time.perf_counter()
-    for f in frames:
-        if time.perf_counter() - t0 > seconds:
-            return
-        yield f
 
 
 def stage(ctx: DemoContext) -> DemoSection:
+    from vo.cliutil import progress
     from vo.config import VOConfig
     from vo.odometry import run_vo
     from vo.odometry_report import plot_errors, plot_trajectories, score
@@ -29,9 +22,10 @@ def stage(ctx: DemoContext) -> DemoSection:
 
     t0 = time.perf_counter()
     src = open_source(ctx.recording, cam="centre")
-    n = min(len(src), MAX_FRAMES_QUICK if ctx.quick else MAX_FRAMES)
+    n = min(len(src), MAX_FRAMES_QUICK) if ctx.quick else len(src)
     cfg = VOConfig(features="sift", matcher="bf", max_frames=n)
-    res = run_vo(_budgeted(itertools.islice(iter(src), n), TIME_BUDGET_S), src.camera, cfg)
+    res = run_vo(itertools.islice(iter(src), n), src.camera, cfg,
+                 progress=lambda it: progress(it, total=n, desc="odometry"))
     tr, st = res.trajectory, res.stats
     out = ctx.out / "odometry"
     out.mkdir(parents=True, exist_ok=True)
