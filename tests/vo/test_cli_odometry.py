@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 
 from tests.conftest import dataset
@@ -93,3 +94,30 @@ def test_kart_recording_camera_option_and_demo_stage(tmp_path, capsys):
     assert sec.ok and sec.metrics["frames"] == 20
     assert sec.metrics["ATE % of path"] < 2.0                # measured 0.6 % (0.047 m)
     assert all(f.exists() and f.stat().st_size > 5_000 for f in sec.figures)
+
+
+def test_corrupt_png_mid_sequence_keeps_one_kitti_line_per_input_frame(tmp_path, capsys):
+    """A corrupt image is skipped with a warning, and its pose is interpolated, so a KITTI output
+    still pairs with the ground truth line by line (as evo does)."""
+    import shutil
+
+    src = dataset("kitti06_vo")
+    seq = tmp_path / "seq"
+    (seq / "images").mkdir(parents=True)
+    shutil.copy(src / "intrinsics.json", seq)
+    for i in range(8):
+        shutil.copy(src / "images" / f"{i:06d}.png", seq / "images")
+    (seq / "images" / "000004.png").write_bytes(b"not a png")
+    out = tmp_path / "est.txt"
+    assert kartvo(["odometry", str(seq), "-o", str(out), "--format", "kitti", "-q"]) == 0
+    printed = capsys.readouterr().out
+    assert "unreadable frames: 1" in printed
+    est = Trajectory.from_kitti(out)
+    gt = Trajectory.from_kitti(src / "poses.txt")
+    assert len(est) == 8
+    # the filled pose lies between its neighbours (interpolated, not a copy or the origin)
+    p = est.positions
+    assert 0 < (p[4] - p[3]) @ (p[5] - p[3]) < (p[5] - p[3]) @ (p[5] - p[3])
+    from vo.evaluate import ate
+
+    assert ate(gt.subset(np.arange(8)), est, "sim3").rmse < 0.05

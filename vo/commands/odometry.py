@@ -15,8 +15,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from vo.cliutil import apply_common, make_parser, progress
 from vo.errors import VOError
+from vo.trajectory import Trajectory
 
 if TYPE_CHECKING:
     from vo.config import VOConfig
@@ -96,6 +99,7 @@ def main(argv: list[str]) -> int:
     tr, st = res.trajectory, res.stats
     if len(tr) == 0:
         raise VOError("the source gave no frames", args.source)
+    tr, n_filled = fill_unreadable_frames(tr, getattr(src, "requested_timestamps", None))
     tr.save(args.out, args.format)
     inl = st.inliers[1:] or [0]
     print(f"kartvo odometry: {st.frames} frames, {st.keyframes} keyframes, "
@@ -103,6 +107,9 @@ def main(argv: list[str]) -> int:
     print(f"  inliers per frame: median {sorted(inl)[len(inl) // 2]}, min {min(inl)}; "
           f"matches before/after ratio test: {sum(st.matches_before) / st.frames:.0f} / "
           f"{sum(st.matches_after) / st.frames:.0f} per frame")
+    if n_filled:
+        print(f"  unreadable frames: {n_filled} (skipped; their poses interpolated so the output "
+              "has one pose per input frame)")
     print(f"  failures: {len(st.failed)}" + (f" (frames {_ranges(st.failed)}, filled by "
                                              "prediction)" if st.failed else ""))
     print(f"  time: {st.ms_per_frame:.1f} ms/frame ({1000 / max(st.ms_per_frame, 1e-9):.1f} "
@@ -140,3 +147,18 @@ def _ranges(ids: list[int]) -> str:
     if start is not None:
         out.append(f"{start}" if start == prev else f"{start}-{prev}")
     return ", ".join(out[:10]) + (" ..." if len(out) > 10 else "")
+
+
+def fill_unreadable_frames(tr: Trajectory, requested: np.ndarray | None
+                           ) -> tuple[Trajectory, int]:
+    """One pose per input frame: poses of frames whose image could not be read (skipped by the
+    source) are interpolated between their neighbours (the nearest estimate at the ends), so
+    tools that pair KITTI lines by index stay aligned. Returns the trajectory and the count."""
+    if requested is None or len(tr) == 0:
+        return tr, 0
+    req = np.asarray(requested, dtype=np.float64)
+    req = req[req <= tr.timestamps.max()]          # frames after --max-frames were not input
+    if len(req) <= len(tr):
+        return tr, 0
+    full, _ = tr.interpolate(req, max_gap=np.inf, max_dt=np.inf)
+    return full, len(full) - len(tr)

@@ -225,6 +225,12 @@ class ImageSequence:
         return self._times[self._keep()]
 
     @property
+    def requested_timestamps(self) -> np.ndarray:
+        """Timestamps of every selected frame, unreadable ones included (so an output can hold
+        one pose per input frame)."""
+        return self._times.copy()
+
+    @property
     def files(self) -> list[Path]:
         return [f for f, k in zip(self._files, self._keep(), strict=True) if k]
 
