@@ -99,24 +99,30 @@ def main(argv: list[str] | None = None) -> int:
         naive = naive_ms(imgs)
         print(f"\n## {label}   (naive SIFT-3000 + BF knn loop: {naive:.1f} ms/frame, "
               f"{1000 / naive:.1f} frames/s)")
-        print("| variant | pipeline ms/frame | frames/s | bare OpenCV ms/frame | ratio | "
-              "x naive | ATE Sim(3) m |")
-        print("|---|---|---|---|---|---|---|")
+        print("| variant | pipeline ms/frame | frames/s | without read-ahead ms/frame | "
+              "bare OpenCV ms/frame | ratio | x naive | ATE Sim(3) m |")
+        print("|---|---|---|---|---|---|---|---|")
         for v in args.variants.split(","):
             feats, matcher = v.split("+")
             cfg = VOConfig(features=feats, matcher=matcher)
             pairs = [(f.timestamp, g) for f, g in zip(frames, imgs, strict=True)]
             res = run_vo(pairs, cam, cfg)
             ms = res.stats.ms_per_frame
+            seq = run_vo(pairs, cam, cfg, read_ahead=False)
+            if not np.allclose(seq.trajectory.poses, res.trajectory.poses, atol=1e-9):
+                print(f"  ({v}: read-ahead changed the result!)")
             if matcher == "klt":
                 bare = bare_klt_ms(imgs, feats, cfg.n_features)
             else:
                 bare = bare_descriptor_ms(imgs, feats, matcher, cfg.n_features)
             e = ate(gt, res.trajectory, "sim3").rmse
-            print(f"| {v} | {ms:.1f} | {1000 / ms:.1f} | {bare:.1f} | {ms / bare:.2f} | "
+            print(f"| {v} | {ms:.1f} | {1000 / ms:.1f} | {seq.stats.ms_per_frame:.1f} | "
+                  f"{bare:.1f} | {ms / bare:.2f} | "
                   f"{naive / ms:.2f} | {e:.3f} |", flush=True)
     print("\nratio = pipeline / bare calls; the pipeline also does the geometry (PnP, "
-          "triangulation, sliding-window BA).")
+          "triangulation, sliding-window BA). Pipeline = wall time of run_vo with its "
+          "read-ahead thread (next frame's features extracted while this one is tracked); "
+          "'without read-ahead' is the same run on one thread (identical poses, checked).")
     return 0
 
 

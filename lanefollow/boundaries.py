@@ -201,7 +201,7 @@ class LaneDetector:
                     w = cands.weight[near]
                     angle = float(np.average(cands.angle[near], weights=w))
                     x_ref = float(np.average(cands.x_ref[near], weights=w))
-                    fit = fit_marking(prep, angle, x_ref, cands.y_ref, cfg)
+                    fit = fit_marking(prep, angle, x_ref, cands.y_ref, cfg, side=side)
                     if fit is not None and not self._plausible(fit.segment, width, height, name):
                         fit = None
                     if fit is not None:
@@ -236,7 +236,8 @@ class LaneDetector:
         angle = math.atan2(x2 - x1, y1 - y2)
         y_ref = prep.y0 + prep.marks.shape[0] - 1.0
         x_ref = x1 - (y_ref - y1) * math.tan(angle)
-        fit = fit_marking(prep, angle, x_ref, y_ref, self.cfg_prior)
+        fit = fit_marking(prep, angle, x_ref, y_ref, self.cfg_prior,
+                          side=1 if name == "left" else -1)
         width, height = prep.image_size
         # the vanishing-point prior is not applied: a line followed from the previous frame may
         # be the far piece of a bend, whose tangent misses the vanishing point

@@ -98,6 +98,10 @@ class LaneConfig:
     ridge_min_support: float = 0.08     # valid samples along the line, fraction of ROI height
     ridge_max_width: float = 0.6        # marking width at most this fraction of the window
     ridge_max_rms: float = 2.0          # rms of the centres about the fitted line (px)
+    marking_width_cm: float = 5.0       # painted line width for the one-sided (step) model of a
+    #                                     line against a bright kerb: its centre is half this
+    #                                     outward of the step (World Athletics lane lines and
+    #                                     the vo.sim paint: 5 cm); 0 = two-sided ridges only
     straight_tol_px: float = 1.0        # keep the near part that a line fits within this
     min_length: float = 0.08            # fraction of the ROI height
 

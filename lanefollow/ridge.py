@@ -104,9 +104,85 @@ def _polyval(coef: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
+def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int = 0,
+             half_line: np.ndarray | None = None,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per profile: centre offset, validity and contrast."""
+    """Per profile: centre offset, validity and contrast.
+
+    Two-sided ridge model first. When ``outward`` (+1/-1: the side of the profile away from the
+    lane, along the offsets) and ``half_line`` (half the expected marking width per profile, px)
+    are given, a profile whose ridge fails or is much wider than a marking takes the one-sided
+    step model instead (see :func:`_step_centres`): a line painted against a bright kerb merges
+    with it into one band (or a step to the window's end), and the ridge's centre is then the
+    band's, not the line's."""
+    centre, ok, contrast, width = _ridge_centres(prof, offs, cfg)
+    if outward and half_line is not None:
+        s_centre, s_ok, s_contrast = _step_centres(prof, offs, cfg, outward, half_line)
+        with np.errstate(invalid="ignore"):
+            use = s_ok & (~ok | (width > WIDE_BAND * 2.0 * half_line))
+        centre = np.where(use, s_centre, centre)
+        contrast = np.where(use, s_contrast, contrast)
+        ok = ok | use
+    return centre, ok, contrast
+
+
+WIDE_BAND = 1.6  # a bright band this many expected marking widths wide is a line and a kerb
+STEP_CONTRAST = 2.0  # a step counts as a kerb-side marking only this many ridge contrasts high
+
+
+def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int,
+                  half_line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One-sided marking model: going outward from the dark lane side, the line's lane-side
+    edge is the first rise to a level that holds for a whole marking width (texture further
+    out on a kerb does not matter); the edge is that rise's half-height crossing and the centre
+    lies half a marking width (``half_line``, from the camera geometry) outward of it. Only this
+    polarity (dark lane side) is accepted: the one a kerb outside the boundary gives."""
+    n_t, n_o = prof.shape
+    p = prof if outward > 0 else prof[:, ::-1]   # lane side first, then outward
+    pf = np.nan_to_num(p, nan=-np.inf)
+    step = offs[:, 1] - offs[:, 0]
+    q = max(2, n_o // 5)
+    lo = _nanmean(p[:, :q])
+    idx = np.arange(n_o)[None, :]
+    c_lo, c_hi = n_o // 4, n_o - n_o // 4
+    # coarse edge: the first sample from the lane side clearly above the lane side's level
+    rise = (pf >= (lo + 2.0 * cfg.ridge_min_contrast)[:, None]) & (idx >= q) & (idx < c_hi)
+    j1 = np.where(rise, idx, n_o).min(axis=1)
+    wl = np.clip(np.round(2.0 * half_line / step).astype(int), 1, n_o)
+    band = (idx >= j1[:, None]) & (idx < (j1 + wl)[:, None])
+    vals = np.where(band, p, np.nan)
+    cnt = np.isfinite(vals).sum(axis=1)
+    with np.errstate(all="ignore"):
+        hi = np.where(cnt > 0, np.where(band, np.nan_to_num(p), 0.0).sum(axis=1)
+                      / np.maximum(cnt, 1), np.nan)
+    contrast = hi - lo
+    half = lo + 0.5 * contrast
+    # fine edge: the half-height crossing next to the coarse one
+    near = (idx >= (j1 - 3)[:, None]) & (idx <= (j1 + wl)[:, None]) & (idx >= 1)
+    j = np.where(near & (pf >= half[:, None]), idx, n_o).min(axis=1)
+    rows = np.arange(n_t)
+    jc = np.clip(j, 1, n_o - 1)
+    with np.errstate(all="ignore"):
+        a0, a1 = p[rows, jc - 1], p[rows, jc]
+        xe = jc - 1 + np.clip((half - a0) / (a1 - a0), 0.0, 1.0)
+        ok = (j1 >= c_lo) & (j < n_o) & (cnt >= np.maximum(1, (wl + 1) // 2))
+        ok &= np.isfinite(contrast) & (contrast >= STEP_CONTRAST * cfg.ridge_min_contrast)
+        # no dip to the lane side's level across the marking width (a marking, not a spot)
+        low_in = np.where(band, pf, np.inf).min(axis=1)
+        ok &= low_in >= lo + 0.35 * contrast
+        # nothing much brighter further out: a step beside a brighter ridge is a shading or
+        # surface edge next to the marking, and the marking is that ridge
+        beyond = np.where(idx >= (j1 + wl)[:, None], pf, -np.inf).max(axis=1)
+        ok &= beyond <= hi + 2.0 * contrast
+        edge = offs[:, 0] + xe * step                       # offset in the oriented profile
+        centre = (edge if outward > 0 else -edge) + outward * half_line
+    ok &= np.isfinite(centre)
+    return centre, ok, contrast
+
+
+def _ridge_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per profile (two-sided ridge): centre offset, validity, contrast and width (px)."""
     n_t, n_o = prof.shape
     q = max(2, n_o // 5)
     bg_l, bg_r = _nanmean(prof[:, :q]), _nanmean(prof[:, -q:])
@@ -140,7 +216,7 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
         width = (xr - xl) * step
     span = offs[:, -1] - offs[:, 0]
     ok &= np.isfinite(centre) & (width > 0) & (width <= cfg.ridge_max_width * span)
-    return centre, ok, contrast
+    return centre, ok, contrast, width
 
 
 def _runs(ok: np.ndarray, min_run: int) -> np.ndarray:
@@ -198,7 +274,9 @@ MAX_CHUNKS = 30
 
 def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], np.ndarray],
                  excluded: list[tuple[float, float, float, float]], cfg: LaneConfig,
-                 box: tuple[float, float, float, float]) -> np.ndarray:
+                 box: tuple[float, float, float, float], outward: int = 0,
+                 half_line: Callable[[np.ndarray, float], np.ndarray] | None = None,
+                 ) -> np.ndarray:
     """Follow the marking from its lowest measured centre towards the kart in short chunks,
     each along the local tangent, so the near part of a bend is found even when the Hough line
     was the tangent of its far part. ``pts`` is bottom first; so is the result."""
@@ -220,7 +298,8 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
         ts = -step[inside]
         o2 = offs(pb[1] + ts * u[1])
         prof = _profiles(prep, pb, u, nrm, ts, o2, excluded, cfg.ridge_smooth)
-        centre, ok, _ = _centres(prof, o2, cfg)
+        hl = None if half_line is None else half_line(pb[1] + ts * u[1], float(u[1]))
+        centre, ok, _ = _centres(prof, o2, cfg, outward, hl)
         ok &= np.abs(np.nan_to_num(centre, nan=1e9)) <= 0.5 * o2[:, -1]
         if ok.sum() < 0.3 * len(ts):
             break
@@ -273,7 +352,7 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float,
 
 
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
-                passes: int = 2) -> MarkingFit | None:
+                passes: int = 2, side: int = 0) -> MarkingFit | None:
     """The marking centre line near the coarse line, or None when no marking supports it.
 
     Pass 1 measures centres along the coarse line, follows the marking down to its near end
@@ -298,6 +377,18 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
             cfg.ridge_per_row * (np.asarray(y) - y_h), hw, hw_max)
         return h[:, None] * unit[None, :]
 
+    # one-sided (step) model for a boundary whose side is known (+1 left, -1 right): the
+    # profile normal points right of the line's upward direction, so away from the lane on
+    # the right boundary and into it on the left one
+    outward = -side if cfg.marking_width_cm > 0 else 0
+    k_line = 0.5 * cfg.marking_width_cm / cfg.camera_height_cm
+
+    def half_line(y: np.ndarray, dy: float) -> np.ndarray:
+        """Half the marking's width across the line at rows ``y`` (flat ground: a ground width
+        w appears w (y - y_horizon) / camera height px wide along the row; across a line at
+        angle a from the vertical, cos(a) = |dy| of that)."""
+        return k_line * np.maximum(np.asarray(y) - y_h, 1.0) * abs(dy)
+
     min_support = max(5, int(cfg.ridge_min_support * roi_h))
     min_len = max(4.0, cfg.min_length * roi_h)
     fit: MarkingFit | None = None
@@ -315,7 +406,8 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         ts = np.arange(0.0, length, max(1.0, length / MAX_PROFILES))
         o2 = offs(p0[1] + ts * d[1])
         prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
-        centre, ok, contrast = _centres(prof, o2, cfg)
+        centre, ok, contrast = _centres(prof, o2, cfg, outward,
+                                        half_line(p0[1] + ts * d[1], float(d[1])))
         ok = _runs(ok, 3)
         if ok.sum() < min_support:
             return fit
@@ -326,7 +418,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
             return fit
         pts = p0[None, :] + t[:, None] * d[None, :] + c[:, None] * n[None, :]
         if k == 0:
-            pts = _extend_near(prep, pts, offs, excluded, cfg, box)
+            pts = _extend_near(prep, pts, offs, excluded, cfg, box, outward, half_line)
         near = _near_straight(pts, cfg.straight_tol_px, min_len)
         if near is None:
             return fit

@@ -37,26 +37,38 @@ class BAResult:
     iterations: int
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """N×3×3 cross-product matrices."""
-    z = np.zeros(len(v))
-    return np.stack((np.stack((z, -v[:, 2], v[:, 1]), 1), np.stack((v[:, 2], z, -v[:, 0]), 1),
-                     np.stack((-v[:, 1], v[:, 0], z), 1)), 1)
+def _inv3(M: np.ndarray) -> np.ndarray:
+    """Batched inverse of N×3×3 matrices by the adjugate (LAPACK per 3×3 is far slower)."""
+    a, b, c = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
+    d, e, f = M[:, 1, 0], M[:, 1, 1], M[:, 1, 2]
+    g, h, i = M[:, 2, 0], M[:, 2, 1], M[:, 2, 2]
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    det = np.where(np.abs(det) < 1e-300, 1e-300, det)
+    out = np.empty_like(M)
+    out[:, 0, 0], out[:, 1, 0], out[:, 2, 0] = A, B, C
+    out[:, 0, 1], out[:, 1, 1], out[:, 2, 1] = c * h - b * i, a * i - c * g, b * g - a * h
+    out[:, 0, 2], out[:, 1, 2], out[:, 2, 2] = b * f - c * e, c * d - a * f, a * e - b * d
+    return out / det[:, None, None]
 
 
-def _tmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched ``a[n].T @ b[n]``."""
-    return a.transpose(0, 2, 1) @ b
+class _SegmentSum:
+    """Sums of per-observation values into ``n`` bins by a fixed ``index``: the observations
+    are sorted once, then every sum is one ``np.add.reduceat`` (much faster than ``np.add.at``
+    or one ``bincount`` per matrix entry)."""
 
+    def __init__(self, index: np.ndarray, n: int) -> None:
+        self.order = np.argsort(index, kind="stable")
+        s = index[self.order]
+        self.starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]]) if len(s) else np.zeros(0, int)
+        self.keys = s[self.starts]
+        self.n = n
 
-def _accum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
-    """Sum ``values`` (N×...) into ``n`` bins by ``index`` (faster than ``np.add.at``)."""
-    shape = values.shape[1:]
-    flat = values.reshape(len(values), int(np.prod(shape)))
-    out = np.empty((n, flat.shape[1]))
-    for c in range(flat.shape[1]):
-        out[:, c] = np.bincount(index, weights=flat[:, c], minlength=n)
-    return out.reshape((n, *shape))
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        out = np.zeros((self.n, *values.shape[1:]))
+        if len(self.starts):
+            out[self.keys] = np.add.reduceat(values[self.order], self.starts, axis=0)
+        return out
 
 
 def _se3_exp(d: np.ndarray) -> np.ndarray:
@@ -74,6 +86,22 @@ def _residuals(poses, points, prob: BAProblem, fx, fy, cx, cy):
     z = np.where(np.abs(Xc[:, 2]) < 1e-9, 1e-9, Xc[:, 2])
     u = np.column_stack((fx * Xc[:, 0] / z + cx, fy * Xc[:, 1] / z + cy))
     return u - prob.uv, Xc, z, R
+
+
+def _jacobians(Xc: np.ndarray, z: np.ndarray, R: np.ndarray, fx: float,
+               fy: float) -> np.ndarray:
+    """O×2×9 Jacobian of the pixel projection wrt the camera update (w, v) — left
+    perturbation, so d(Xc)/dw = -[Xc]x and d(Xc)/dv = I — and wrt the world point."""
+    x, y = Xc[:, 0], Xc[:, 1]
+    iz = 1.0 / z
+    xz, yz = x * iz, y * iz
+    a, b = fx * iz, fy * iz
+    zero = np.zeros_like(z)
+    u = np.column_stack((-fx * xz * yz, fx * (1.0 + xz * xz), -fx * yz, a, zero, -a * xz,
+                         a[:, None] * (R[:, 0] - xz[:, None] * R[:, 2])))
+    v = np.column_stack((-fy * (1.0 + yz * yz), fy * xz * yz, fy * xz, zero, b, -b * yz,
+                         b[:, None] * (R[:, 1] - yz[:, None] * R[:, 2])))
+    return np.stack((u, v), axis=1)
 
 
 def _weights(err: np.ndarray, huber: float) -> np.ndarray:
@@ -101,6 +129,12 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
     vidx = np.full(C, -1)
     vidx[var] = np.arange(len(var))
     nv = len(var)
+    m6 = 6 * nv
+    o = vidx[prob.cam] >= 0                 # observations by a camera that moves
+    ci, po = vidx[prob.cam[o]], prob.pt[o]
+    by_pt, by_cam, by_pt_var = _SegmentSum(prob.pt, P), _SegmentSum(ci, nv), _SegmentSum(po, P)
+    eye3, eye6 = np.eye(3), np.eye(6)
+    cfix = None if prob.centre_fixed is None else prob.centre_fixed[prob.cam]
     r, Xc, z, R = _residuals(poses, points, prob, fx, fy, cx, cy)
     cost0 = cost = _cost(r, huber_px)
     lam = 1e-3
@@ -108,52 +142,47 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
     for _ in range(iterations):
         it += 1
         w = _weights(np.linalg.norm(r, axis=1), huber_px)
-        # projection Jacobian d(u,v)/d(Xc): O×2×3
-        Jp = np.zeros((len(r), 2, 3))
-        Jp[:, 0, 0] = fx / z
-        Jp[:, 0, 2] = -fx * Xc[:, 0] / z**2
-        Jp[:, 1, 1] = fy / z
-        Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
-        Jx = Jp @ R                                         # wrt point, O×2×3
-        Jc = np.concatenate((Jp @ -_skew(Xc), Jp), axis=2)  # wrt (w, v), O×2×6
-        if prob.centre_fixed is not None:
-            # with T <- exp(w, 0) T the camera centre does not move: drop the v columns
-            Jc[prob.centre_fixed[prob.cam], :, 3:] = 0.0
-        wJx = Jx * w[:, None, None]
-        V = _accum(prob.pt, _tmul(wJx, Jx), P)                       # P×3×3
-        gx = _accum(prob.pt, -(wJx.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0], P)
-        o = vidx[prob.cam] >= 0
-        ci = vidx[prob.cam[o]]
-        wJc = Jc[o] * w[o, None, None]
-        U = _accum(ci, _tmul(wJc, Jc[o]), nv)                        # nv×6×6
+        J = _jacobians(Xc, z, R, fx, fy)
+        if cfix is not None:
+            J[cfix, :, 3:6] = 0.0               # T <- exp(w, 0) T keeps the centre: no v
+        wJ = J * w[:, None, None]
+        wJt = wJ.transpose(0, 2, 1)
+        H = wJt @ J                                               # O×9×9
+        g = -(wJt @ r[:, :, None])[:, :, 0]                       # O×9
+        V = by_pt(H[:, 6:, 6:])                                   # P×3×3
+        gx = by_pt(g[:, 6:])                                      # P×3
+        U = by_cam(H[o, :6, :6])                                  # nv×6×6
         if prob.centre_fixed is not None:
             for k in np.flatnonzero(prob.centre_fixed[var]):
-                U[k, 3:, 3:] += np.eye(3)                             # v stays 0
-        gc = _accum(ci, -(wJc.transpose(0, 2, 1) @ r[o][:, :, None])[:, :, 0], nv)
-        A = _accum(prob.pt[o] * nv + ci, _tmul(wJc, Jx[o]), P * nv)  # (P·nv)×6×3
-        A = A.reshape(P, nv, 6, 3).reshape(P, nv * 6, 3)
+                U[k, 3:, 3:] += eye3                              # v stays 0
+        gc = by_cam(g[o, :6])                                     # nv×6
+        W = H[o, :6, 6:]                                          # camera-point blocks
         improved = False
         for _ in range(5):
-            Vd = V + lam * (np.einsum("nii->ni", V)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
-            Vinv = np.linalg.inv(Vd)
-            Ud = U + lam * np.einsum("nii->ni", U)[:, :, None] * np.eye(6)
-            S = np.zeros((nv * 6, nv * 6))
+            Vd = V + lam * (np.einsum("nii->ni", V)[:, :, None] * eye3 + 1e-9 * eye3)
+            Vinv = _inv3(Vd)
+            Ud = U + lam * np.einsum("nii->ni", U)[:, :, None] * eye6
+            # reduced camera system S dc = b (Schur complement of the point blocks)
+            Y = W @ Vinv[po]                                          # W V^-1 per obs
+            Ad = np.zeros((nv, 6, P, 3))
+            Yd = np.zeros((nv, 6, P, 3))
+            Ad[ci, :, po] = W
+            Yd[ci, :, po] = Y
+            S = -(Yd.reshape(m6, 3 * P) @ Ad.reshape(m6, 3 * P).T)
             for k in range(nv):
-                S[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Ud[k]
-            AV = A @ Vinv                                   # P×6nv×3
-            m6 = nv * 6
-            S -= AV.transpose(1, 0, 2).reshape(m6, -1) @ A.transpose(1, 0, 2).reshape(m6, -1).T
-            b = gc.reshape(-1) - (AV @ gx[:, :, None]).sum(axis=0)[:, 0]
+                S[6 * k:6 * k + 6, 6 * k:6 * k + 6] += Ud[k]
+            b = (gc - by_cam((Y @ gx[po][:, :, None])[:, :, 0])).reshape(-1)
             try:
                 dc = np.linalg.solve(S, b) if nv else np.zeros(0)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            rhs = gx - (A.transpose(0, 2, 1) @ dc)                     # P×3
+            dc6 = dc.reshape(nv, 6)
+            rhs = gx - by_pt_var((dc6[ci][:, None, :] @ W)[:, 0])      # P×3
             dx = (Vinv @ rhs[:, :, None])[:, :, 0]
             new_poses = poses.copy()
             for k, c in enumerate(var):
-                new_poses[c] = _se3_exp(dc[6 * k:6 * k + 6]) @ poses[c]
+                new_poses[c] = _se3_exp(dc6[k]) @ poses[c]
             new_points = points + dx
             r2, Xc2, z2, R2 = _residuals(new_poses, new_points, prob, fx, fy, cx, cy)
             c2 = _cost(r2, huber_px)
@@ -168,16 +197,25 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
     return BAResult(poses, points, np.linalg.norm(r, axis=1), cost0, cost, it)
 
 
-def adjust_window(keyframes: list, mapping, K: np.ndarray, n_fixed: int = 1,
-                  iterations: int = 6, huber_px: float = 1.5,
-                  outlier_px: float = 4.0) -> BAResult | None:
-    """Bundle-adjust ``keyframes`` (``vo.vomap.Keyframe``, oldest first) and the map points
-    (``vo.vomap.MapPoints``) seen by two or more of them, in place.
+@dataclass(frozen=True)
+class WindowJob:
+    """A window's bundle adjustment, built from the map (:func:`build_window`), solved anywhere
+    (:func:`solve_window`, on copies: safe in another thread while the map is only read) and
+    written back (:func:`apply_window`) before anything else changes the map."""
+
+    keyframes: list
+    prob: BAProblem
+    uniq: np.ndarray       # map point ids of the problem's points
+    row: np.ndarray        # per observation: feature index in its keyframe
+
+
+def build_window(keyframes: list, mapping, n_fixed: int = 1) -> WindowJob | None:
+    """The problem for ``keyframes`` (``vo.vomap.Keyframe``, oldest first) and the map points
+    (``vo.vomap.MapPoints``) seen by two or more of them; ``None`` if there is too little.
 
     The oldest ``n_fixed`` keyframes are held and the next one keeps its centre (only its
     rotation moves): together they fix the gauge and the scale, while the rotation of the
-    second keyframe (of the two-view start, at first) is still refined. Observations
-    left with an error above ``outlier_px`` are detached; points behind a camera are dropped.
+    second keyframe (of the two-view start, at first) is still refined.
     """
     if len(keyframes) <= n_fixed + 1:
         return None
@@ -204,16 +242,37 @@ def adjust_window(keyframes: list, mapping, K: np.ndarray, n_fixed: int = 1,
     centre[n_fixed] = True
     prob = BAProblem(np.stack([kf.T_cw for kf in keyframes]), fixed, mapping.xyz[uniq].copy(),
                      cam, pt, uv, centre)
-    res = bundle_adjust(prob, K, iterations, huber_px)
+    return WindowJob(list(keyframes), prob, uniq, row)
+
+
+def solve_window(job: WindowJob, K: np.ndarray, iterations: int = 6,
+                 huber_px: float = 1.5) -> BAResult:
+    return bundle_adjust(job.prob, K, iterations, huber_px)
+
+
+def apply_window(job: WindowJob, res: BAResult, mapping, outlier_px: float = 4.0) -> None:
+    """Write the solution back: poses, points; observations left with an error above
+    ``outlier_px`` are detached and points behind a camera of the window dropped."""
+    prob, keyframes = job.prob, job.keyframes
     for c, kf in enumerate(keyframes):
-        if not fixed[c]:
+        if not prob.fixed[c]:
             kf.T_cw = res.poses[c]
-    mapping.xyz[uniq] = res.points
-    bad = res.errors > outlier_px
-    for o in np.flatnonzero(bad):
-        keyframes[cam[o]].pids[row[o]] = -1
-    # points behind any camera of the window
+    mapping.xyz[job.uniq] = res.points
+    for o in np.flatnonzero(res.errors > outlier_px):
+        keyframes[prob.cam[o]].pids[job.row[o]] = -1
+    cam, pt = prob.cam, prob.pt
     Xc = np.einsum("nij,nj->ni", res.poses[cam, :3, :3], res.points[pt]) + res.poses[cam, :3, 3]
-    behind = np.unique(uniq[pt[Xc[:, 2] <= 0]])
+    behind = np.unique(job.uniq[pt[Xc[:, 2] <= 0]])
     mapping.alive[behind] = False
+
+
+def adjust_window(keyframes: list, mapping, K: np.ndarray, n_fixed: int = 1,
+                  iterations: int = 6, huber_px: float = 1.5,
+                  outlier_px: float = 4.0) -> BAResult | None:
+    """Bundle-adjust ``keyframes`` and their shared map points in place (build, solve, apply)."""
+    job = build_window(keyframes, mapping, n_fixed)
+    if job is None:
+        return None
+    res = solve_window(job, K, iterations, huber_px)
+    apply_window(job, res, mapping, outlier_px)
     return res

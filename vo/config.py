@@ -55,7 +55,11 @@ class VOConfig:
     klt_window: int = 15              # KLT window (px), pyramid levels, iterations per level
     klt_levels: int = 3
     klt_max_iter: int = 30
-    klt_fb_max_px: float = 1.0        # forward-backward check
+    klt_fb_max_px: float = 1.0        # forward-backward check (0 = off)
+    # Tracks without a map point must agree with the epipolar geometry of the PnP pose to the
+    # keyframe within this many pixels (Sampson distance; 0 = off; mapped tracks are checked
+    # by PnP RANSAC).
+    klt_epipolar_px: float = 2.0
     klt_min_tracks: int = 300         # re-detect (new keyframe) below this many live tracks
     # ---- relative pose ------------------------------------------------------------------------
     essential_method: str = "magsac"  # magsac (cv2.USAC_MAGSAC) | ransac
@@ -88,8 +92,15 @@ class VOConfig:
     tri_max_reproj_px: float = 2.0
     # ---- bundle adjustment ------------------------------------------------------------------
     ba_window: int = 7                  # keyframes in the sliding window (0 = no BA)
-    ba_iterations: int = 6
+    # Levenberg-Marquardt iterations per window. Measured on the kitti06 windows (ORB+KLT and
+    # SIFT+BF): after 3 iterations < 0.5 % of the cost reduction that 10 would reach is left,
+    # and the next window continues from there; 3 instead of 6 halves the BA time.
+    ba_iterations: int = 3
     ba_every: int = 1                   # run the BA at every n-th keyframe
+    # Solve the window in a background thread while the next frame's correspondences (KLT or
+    # descriptor matching, which need the keyframe but not the map) are found; it is applied
+    # before the map is used, so the result is identical to solving in line.
+    ba_async: bool = True
     ba_huber_px: float = 1.5
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).

@@ -18,10 +18,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
-from vo.ba import adjust_window
+from vo.ba import WindowJob, apply_window, build_window, solve_window
 from vo.camera import PinholeCamera
 from vo.config import VOConfig
 from vo.features import FeatureExtractor, Features
@@ -29,6 +31,7 @@ from vo.ground import metric_trajectory
 from vo.guided import match_by_projection
 from vo.matching import DescriptorMatcher
 from vo.pose import (
+    epipolar_errors_px,
     inv_T,
     make_T,
     refine_pose,
@@ -37,15 +40,24 @@ from vo.pose import (
     solve_pnp,
     triangulate,
 )
-from vo.threads import one_blas_thread
+from vo.threads import one_blas_thread, prefetch
 from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
 from vo.vomap import FrameRecord, Keyframe, MapPoints, Observation
 from vo.vostats import VOResult, VOStats
 
-__all__ = ["MonocularVO", "VOResult", "VOStats", "run_vo"]
+__all__ = ["MonocularVO", "PreparedFrame", "VOResult", "VOStats", "run_vo"]
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PreparedFrame:
+    """What :meth:`MonocularVO.prepare` computes from an image alone."""
+
+    feats: Features | None       # descriptor modes: spread features (raw pixels)
+    feats_u: np.ndarray | None   # ... undistorted
+    grey: np.ndarray | None      # grey image for LK (tracking, or sub-pixel match refinement)
 
 
 class MonocularVO:
@@ -88,15 +100,22 @@ class MonocularVO:
         self._trk_raw = np.zeros((0, 2))
         self._trk_kf = np.zeros(0, dtype=np.int64)
         self._kf_hooks: list[Callable[[MonocularVO, Keyframe], None]] = []
+        self._ba_pool: ThreadPoolExecutor | None = None
+        self._ba_job: tuple[WindowJob, Future] | None = None
         if cfg.ba_window:
             self._kf_hooks.append(_local_ba)
 
     # ---- public ---------------------------------------------------------------------------
-    def process(self, image: np.ndarray, timestamp: float) -> FrameRecord:
-        """Track one frame (grey or BGR image); returns its record (pose, status, counts)."""
+    def process(self, image: np.ndarray, timestamp: float,
+                prepared: PreparedFrame | None = None) -> FrameRecord:
+        """Track one frame (grey or BGR image); returns its record (pose, status, counts).
+
+        ``prepared``: :meth:`prepare` of this image, if it was computed ahead.
+        """
         t0 = time.perf_counter()
         with one_blas_thread():
-            rec = self._process(image, float(timestamp))
+            pre = self.prepare(image) if prepared is None else prepared
+            rec = self._process(image, float(timestamp), pre)
         self.records.append(rec)
         st = self.stats
         st.frames += 1
@@ -113,6 +132,7 @@ class MonocularVO:
 
     def trajectory(self) -> Trajectory:
         """Camera-to-world poses, one per processed frame (keyframe poses as last refined)."""
+        self.finish_ba()
         poses = np.empty((len(self.records), 4, 4))
         for i, r in enumerate(self.records):
             poses[i] = inv_T(r.T_rel @ self.kfs[r.kf_id].T_cw)
@@ -122,15 +142,38 @@ class MonocularVO:
                                      self.cfg, self.stats)
         return traj
 
+    def finish_ba(self) -> None:
+        """Wait for the background bundle adjustment, if one runs, and apply its result."""
+        if self._ba_job is not None:
+            job, fut = self._ba_job
+            self._ba_job = None
+            apply_window(job, fut.result(), self.map)
+
+    def close(self) -> None:
+        """Finish background work and release its thread (``process`` may still be called)."""
+        self.finish_ba()
+        if self._ba_pool is not None:
+            self._ba_pool.shutdown()
+            self._ba_pool = None
+
     def window_ids(self, n: int) -> list[int]:
         """Ids of the last ``n`` keyframes of the current map (oldest first)."""
         return [i for i in sorted(self.kfs) if i >= self._map_start][-n:]
 
     # ---- correspondences ------------------------------------------------------------------
-    def _observe(self, image: np.ndarray) -> Observation:
+    def prepare(self, image: np.ndarray) -> PreparedFrame:
+        """The per-frame work that depends on the image only (grey image, features): safe to
+        run ahead of :meth:`process` in another thread (see :func:`run_vo`)."""
+        if self.klt_mode:
+            return PreparedFrame(None, None, self.klt.prepare(image))
+        feats = self.extractor.extract(image)
+        pyr = self.refiner.prepare(image) if self.refiner is not None else None
+        return PreparedFrame(feats, self.camera.undistort_points(feats.xy), pyr)
+
+    def _observe(self, pre: PreparedFrame) -> Observation:
         """This frame's correspondences to the current keyframe (features computed once)."""
         if self.klt_mode:
-            pyr = self.klt.prepare(image)
+            pyr = pre.grey
             if self.kf is None or self._pyr is None or len(self._trk_raw) == 0:
                 return Observation.nothing(pyr=pyr)
             tr = self.klt.track(self._pyr, pyr, self._trk_raw)
@@ -138,9 +181,7 @@ class MonocularVO:
             return Observation(None, None, np.arange(len(raw)), self._trk_kf[tr.ok],
                                self.camera.undistort_points(raw), raw, len(self._trk_raw),
                                int(tr.ok.sum()), pyr)
-        feats = self.extractor.extract(image)
-        feats_u = self.camera.undistort_points(feats.xy)
-        pyr = self.refiner.prepare(image) if self.refiner is not None else None
+        feats, feats_u, pyr = pre.feats, pre.feats_u, pre.grey
         if self.kf is None or len(feats) == 0 or self.kf.desc is None:
             return Observation.nothing(feats, feats_u, pyr)
         m = self.matcher.match(feats.descriptors, self.kf.desc)
@@ -160,9 +201,13 @@ class MonocularVO:
                            m.n_after_ratio, pyr, float(m.distance.max()) if len(m) else np.inf)
 
     # ---- main step --------------------------------------------------------------------------
-    def _process(self, image: np.ndarray, ts: float) -> FrameRecord:
+    def _process(self, image: np.ndarray, ts: float, pre: PreparedFrame) -> FrameRecord:
         cfg = self.cfg
-        ob = self._observe(image)
+        # the correspondences need only the keyframe, not the map: they overlap the bundle
+        # adjustment still running from the last keyframe, which is applied before the map is
+        # used, so results are exactly those of running the BA in line
+        ob = self._observe(pre)
+        self.finish_ba()
         frame = len(self.records)
         nb, na = ob.n_before, ob.n_after
         if self.kf is None or (not self.initialised and len(self.kf.xy) == 0):
@@ -184,6 +229,13 @@ class MonocularVO:
             return self._recover(frame, ts, ob, image)
         T = pnp.T_cw
         good = ~has
+        if self.klt_mode and cfg.klt_epipolar_px > 0 and good.any():
+            # tracks without a map point: keep those consistent with the PnP pose's epipolar
+            # geometry to the keyframe (the mapped ones are checked by PnP itself)
+            u = np.flatnonzero(good)
+            err = epipolar_errors_px(T @ inv_T(kf.T_cw), kf.xy[ob.kf_i[u]], ob.p_cur[u],
+                                     self.K)
+            good[u[err > cfg.klt_epipolar_px]] = False
         good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
         sel = np.flatnonzero(good)
         n_seen = pnp.n_inliers
@@ -448,27 +500,61 @@ class MonocularVO:
 
 
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
-    """Sliding-window bundle adjustment over the last ``ba_window`` keyframes."""
+    """Sliding-window bundle adjustment over the last ``ba_window`` keyframes: solved now, or
+    (``ba_async``) in the background while the next frame's correspondences are found
+    (:meth:`MonocularVO.finish_ba` applies it)."""
     if vo.cfg.ba_every > 1 and kf.id % vo.cfg.ba_every:
         return
+    vo.finish_ba()
     ids = vo.window_ids(vo.cfg.ba_window)
-    window = [vo.kfs[i] for i in ids if len(vo.kfs[i].xy)]
-    adjust_window(window, vo.map, vo.K, n_fixed=1, iterations=vo.cfg.ba_iterations,
-                  huber_px=vo.cfg.ba_huber_px)
+    job = build_window([vo.kfs[i] for i in ids if len(vo.kfs[i].xy)], vo.map, n_fixed=1)
+    if job is None:
+        return
+    args = (job, vo.K, vo.cfg.ba_iterations, vo.cfg.ba_huber_px)
+    if vo.cfg.ba_async:
+        if vo._ba_pool is None:
+            vo._ba_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kartvo-ba")
+        vo._ba_job = (job, vo._ba_pool.submit(solve_window, *args))
+    else:
+        apply_window(job, solve_window(*args), vo.map)
 
 
 def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = None,
-           progress: Callable[[Iterable], Iterable] | None = None) -> VOResult:
-    """Run :class:`MonocularVO` over ``frames`` (``vo.sources.Frame`` or (timestamp, image))."""
+           progress: Callable[[Iterable], Iterable] | None = None,
+           read_ahead: bool = True) -> VOResult:
+    """Run :class:`MonocularVO` over ``frames`` (``vo.sources.Frame`` or (timestamp, image)).
+
+    With ``read_ahead`` the next frame is read and its features extracted in a background
+    thread while this one is tracked (same results, less wall time: the measured speed-up is in
+    ``bench/vo_bench.py``).
+    """
     vo = MonocularVO(camera, config)
     it = progress(frames) if progress is not None else frames
     limit = vo.cfg.max_frames
-    for k, fr in enumerate(it):
-        if limit is not None and k >= limit:
-            break
-        if isinstance(fr, tuple):
-            ts, img = fr
-        else:
-            ts, img = fr.timestamp, fr.image
-        vo.process(img, ts)
+
+    def unpack(fr) -> tuple[float, np.ndarray]:
+        return fr if isinstance(fr, tuple) else (fr.timestamp, fr.image)
+
+    def work(fr) -> PreparedFrame:
+        with one_blas_thread():
+            return vo.prepare(unpack(fr)[1])
+
+    stream = prefetch(it, work) if read_ahead else ((fr, None) for fr in it)
+    t0 = time.perf_counter()
+    # one BLAS thread for the whole run: the threads' own limits then nest without undoing
+    # each other (threadpoolctl limits are process-wide)
+    with one_blas_thread():
+        try:
+            for k, (fr, pre) in enumerate(stream):
+                if limit is not None and k >= limit:
+                    break
+                ts, img = unpack(fr)
+                vo.process(img, ts, pre)
+            vo.close()
+        finally:
+            close = getattr(stream, "close", None)
+            if close is not None:
+                close()
+    # wall time of the whole run: the read-ahead's work is included, whichever thread did it
+    vo.stats.seconds = time.perf_counter() - t0
     return VOResult(vo.trajectory(), vo.stats)

@@ -65,6 +65,30 @@ def rotation_parallax(p1: np.ndarray, p2: np.ndarray, R: np.ndarray, K: np.ndarr
     return np.linalg.norm(u - p2, axis=1)
 
 
+def epipolar_errors_px(T_21: np.ndarray, p1: np.ndarray, p2: np.ndarray,
+                       K: np.ndarray) -> np.ndarray:
+    """Sampson distance (pixels, at the mean focal length) of each pair ``p1`` (camera 1) ->
+    ``p2`` (camera 2) to the epipolar geometry of the relative pose ``T_21`` (camera 1 ->
+    camera 2). With no baseline every pair scores 0 (any pair is consistent)."""
+    if len(p1) == 0:
+        return np.zeros(0)
+    t = T_21[:3, 3]
+    if np.linalg.norm(t) < 1e-12:
+        return np.zeros(len(p1))
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    E = tx @ T_21[:3, :3]
+    x1 = bearings(p1, K)
+    x2 = bearings(p2, K)
+    x1 = x1 / x1[:, 2:]
+    x2 = x2 / x2[:, 2:]
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    num = np.einsum("ij,ij->i", x2, Ex1)
+    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+    f = 0.5 * (K[0, 0] + K[1, 1])
+    return f * np.abs(num) / np.sqrt(np.maximum(den, 1e-300))
+
+
 @dataclass(frozen=True)
 class RelativePose:
     """Camera 1 -> camera 2. ``kind``: ok | rotation (t = 0, too little parallax) | failed."""

@@ -51,13 +51,16 @@ class KLTTracker:
                                               flags=flags)
         if p1 is None:
             return TrackResult(np.zeros((n, 2)), np.zeros(n, dtype=bool))
-        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(next_pyr, prev_pyr, p1, None, winSize=self.win,
-                                               maxLevel=self.levels, criteria=self.criteria)
-        fb = np.linalg.norm((p0r - pts).reshape(-1, 2), axis=1)
         xy = p1.reshape(-1, 2).astype(np.float64)
         h, w = next_pyr.shape[:2]
         inside = (xy[:, 0] >= 0) & (xy[:, 1] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] <= h - 1)
-        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_max) & inside
+        ok = (st1.ravel() == 1) & inside
+        if self.fb_max > 0:
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(next_pyr, prev_pyr, p1, None,
+                                                   winSize=self.win, maxLevel=self.levels,
+                                                   criteria=self.criteria)
+            fb = np.linalg.norm((p0r - pts).reshape(-1, 2), axis=1)
+            ok &= (st2.ravel() == 1) & (fb < self.fb_max)
         return TrackResult(xy, ok)
 
 

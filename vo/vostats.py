@@ -18,7 +18,9 @@ class VOStats:
     matches_after: list[int] = field(default_factory=list)   # per frame, after ratio test
     status: list[str] = field(default_factory=list)
     failed: list[int] = field(default_factory=list)          # frames filled by prediction
-    seconds: float = 0.0                                     # processing time, no I/O
+    # wall time: of the process() calls, or (run_vo) of the whole run with its read-ahead,
+    # so reading/decoding frames that the read-ahead could not hide is included
+    seconds: float = 0.0
     kf_reasons: list = field(default_factory=list)
     ground_keyframes: int = 0        # keyframes with a ground plane (camera_height given)
     metric_scale: float = float("nan")  # median metres per map unit from the ground plane
