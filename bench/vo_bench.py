@@ -79,13 +79,27 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=51)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a VOConfig setting (repeatable), e.g. --set klt_window=11")
+    ap.add_argument("--sizes", default="1226x370,848x480")
     args = ap.parse_args(argv)
+    import ast
+
+    overrides = {}
+    for kv in args.set:
+        k, _, v = kv.partition("=")
+        try:
+            overrides[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            overrides[k] = v
     src = open_source(DATA / "kitti06_vo", max_frames=args.frames)
     frames = list(src)
     gt = src.groundtruth
-    sizes = {"1226x370": None, "848x480": (848, 480)}
+    sizes = {k: v for k, v in {"1226x370": None, "848x480": (848, 480)}.items()
+             if k in args.sizes.split(",")}
     print(f"# VO bench: kitti06_vo, {len(frames)} frames; cv2 threads {cv2.getNumThreads()}, "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
+          + (f"; settings {overrides}" if overrides else ""))
     for label, size in sizes.items():
         cam = src.camera
         imgs = [_grey(f.image) for f in frames]
@@ -104,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         print("|---|---|---|---|---|---|---|---|")
         for v in args.variants.split(","):
             feats, matcher = v.split("+")
-            cfg = VOConfig(features=feats, matcher=matcher)
+            cfg = VOConfig(features=feats, matcher=matcher).replace(**overrides)
             pairs = [(f.timestamp, g) for f, g in zip(frames, imgs, strict=True)]
             res = run_vo(pairs, cam, cfg)
             ms = res.stats.ms_per_frame

@@ -84,6 +84,7 @@ class SideResult:
     fit: MarkingFit | None
     reason: str
     widened: bool = False  # found only after widening the narrow threshold bands
+    rivals: tuple[MarkingFit, ...] = ()  # the band's other marking fits (for the width check)
 
 
 class LaneDetector:
@@ -134,6 +135,13 @@ class LaneDetector:
                     left, results["left"] = None, SideResult(None, "same marking as right")
         if left is not None and right is not None and cfg.width_tolerance > 0:
             ratio = lane_width_ratio(left.segment, right.segment, cfg, width, height)
+            if ratio is not None and abs(ratio - 1.0) > cfg.width_tolerance:
+                # a rival fit of either band that is a lane width from the other side's fit
+                # (a puddle edge or a painted sign found first loses to the boundary)
+                pair = self._width_pair(results["left"], results["right"], width, height)
+                if pair is not None:
+                    left, right = pair
+                    ratio = None
             if ratio is not None and abs(ratio - 1.0) > cfg.width_tolerance:
                 # not a lane width apart on the ground: one of them is something else (a puddle
                 # edge, a painted arrow, tyre marks); keep the better supported one
@@ -218,16 +226,36 @@ class LaneDetector:
                     # mark, a painted sign) that the ego boundary outlasts: a later line of
                     # the band replaces it only with clearly more support
                     fit, n = found[0]
-                    for rival, rn in found[1:]:
-                        if rival.support > 1.5 * fit.support:
-                            fit, n = rival, rn
+                    rival, rn = max(found[1:], key=lambda f: f[0].support, default=(fit, n))
+                    if rival.support > 1.5 * fit.support:
+                        fit, n = rival, rn
                     more = f" (best of {len(found)})" if len(found) > 1 else ""
                     return SideResult(fit, f"{n} lines merged (slope band {k}, intercept band "
                                            f"{j}), marking fit on {fit.support} profiles"
-                                           f"{more}", k + j > 0)
+                                           f"{more}", k + j > 0,
+                                      tuple(f for f, _ in found if f is not fit))
         if fits == 0:
             return SideResult(None, "slope/intercept thresholds removed all")
         return SideResult(None, f"no marking along {fits} candidate lines")
+
+    def _width_pair(self, lres: SideResult, rres: SideResult, width: int, height: int,
+                    ) -> tuple[MarkingFit, MarkingFit] | None:
+        """The best supported (left, right) pair among the bands' fits and rivals that is a
+        lane width apart, or None."""
+        best: tuple[int, MarkingFit, MarkingFit] | None = None
+        for lf in (lres.fit, *lres.rivals):
+            for rf in (rres.fit, *rres.rivals):
+                if lf is None or rf is None or (lf is lres.fit and rf is rres.fit):
+                    continue
+                ratio = lane_width_ratio(lf.segment, rf.segment, self.cfg, width, height)
+                if ratio is None or abs(ratio - 1.0) > self.cfg.width_tolerance:
+                    continue
+                y = max(lf.segment[1], rf.segment[1])
+                if segment_x_at(lf.segment, y) >= segment_x_at(rf.segment, y) - 2.0:
+                    continue
+                if best is None or lf.support + rf.support > best[0]:
+                    best = (lf.support + rf.support, lf, rf)
+        return None if best is None else (best[1], best[2])
 
     def _from_prior(self, prep: Prepared, seg: Segment, name: str) -> SideResult | None:
         x1, y1, x2, y2 = seg

@@ -60,6 +60,8 @@ class LaneConfig:
     hough_theta_deg: float = 1.0
     hough_votes: float = 0.12           # vote threshold as a fraction of the ROI height
     hough_max_lines: int = 80           # per side
+    hough_side_extent: float = 1.0      # each side's Hough sees this share of the ROI width from
+    #                                     its own border (0.5..1; 1 = the whole ROI)
     hough_min_length: float = 0.06      # probabilistic only, fraction of the ROI height
     hough_max_gap: float = 0.04
 
@@ -103,6 +105,12 @@ class LaneConfig:
     #                                     outward of the step (World Athletics lane lines and
     #                                     the vo.sim paint: 5 cm); 0 = two-sided ridges only
     straight_tol_px: float = 1.0        # keep the near part that a line fits within this
+    far_straight: bool = True           # when the near-straight trim keeps < 60 % of a line
+    #                                     but its far 70 % alone is straight, the near piece is
+    #                                     a disturbance (a shadow across half the line, worn
+    #                                     paint), not a bend: keep the far line (pinhole camera,
+    #                                     straights and circular bends; measured on the UTrack:
+    #                                     F1 0.979 -> 0.984, FP 5 -> 2)
     min_length: float = 0.08            # fraction of the ROI height
 
     # --- steering (seed Part 2, Eq. 1) --------------------------------------------------------

@@ -57,24 +57,30 @@ def hough_candidates(prep: Prepared, cfg: LaneConfig) -> Candidates:
         # near-horizontal clutter, and each side keeps its own strongest lines
         lo = math.radians(max(0.0, min(cfg.angle_max[0], cfg.vertical_band_deg) - 1.0))
         hi = math.radians(min(89.0, cfg.angle_max[1] + 1.0))
+        # ... and over its own part of the ROI only (``hough_side_extent`` of the width from its
+        # own border): a boundary lies mostly in its own half, so the other half's edges (kerbs,
+        # grass, the other boundary) neither use up its line budget nor cost accumulator time
+        w_e = edges.shape[1]
+        cut = int(round(min(1.0, max(0.5, cfg.hough_side_extent)) * w_e))
         parts = []
-        for t0, t1 in ((lo, hi), (math.pi - hi, math.pi - lo)):
-            out = cv2.HoughLines(edges, cfg.hough_rho, theta_step, votes, min_theta=t0,
-                                 max_theta=t1)
+        for t0, t1, c0, c1 in ((lo, hi, 0, cut), (math.pi - hi, math.pi - lo, w_e - cut, w_e)):
+            out = cv2.HoughLines(edges[:, c0:c1], cfg.hough_rho, theta_step, votes,
+                                 min_theta=t0, max_theta=t1)
             if out is not None and len(out):
                 out = out.reshape(-1, 2)[: cfg.hough_max_lines]
                 rank = np.linspace(1.0, 0.5, len(out))
-                parts.append(np.column_stack([out.astype(np.float64), rank]))
+                parts.append(np.column_stack([out.astype(np.float64), rank,
+                                              np.full(len(out), float(c0))]))
         if not parts:
             return empty_candidates(y_ref)
         allp = np.vstack(parts)
-        rho, theta, weight = allp[:, 0], allp[:, 1], allp[:, 2]
+        rho, theta, weight, col0 = allp[:, 0], allp[:, 1], allp[:, 2], allp[:, 3]
         c = np.cos(theta)
         keep = np.abs(c) > 0.03  # near-horizontal lines are never lane boundaries
-        rho, theta, c, weight = rho[keep], theta[keep], c[keep], weight[keep]
+        rho, theta, c, weight, col0 = rho[keep], theta[keep], c[keep], weight[keep], col0[keep]
         angle = np.where(theta < math.pi / 2, theta, theta - math.pi)
-        # (x - x0) s cos(t) + (y - y0) s sin(t) = rho  ->  x at y_ref
-        x_ref = prep.x0 + (rho / s - (y_ref - prep.y0) * np.sin(theta)) / c
+        # (x - x0 - c0) s cos(t) + (y - y0) s sin(t) = rho  ->  x at y_ref
+        x_ref = prep.x0 + col0 / s + (rho / s - (y_ref - prep.y0) * np.sin(theta)) / c
         return Candidates(angle, x_ref, weight, y_ref)
     segs = cv2.HoughLinesP(edges, cfg.hough_rho, theta_step, votes,
                            minLineLength=max(3.0, cfg.hough_min_length * roi_h),

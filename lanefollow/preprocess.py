@@ -56,6 +56,16 @@ class Prepared:
     x0: int
     scale: float
     image_size: tuple[int, int]  # (width, height) of the full image
+    paint: float = 255.0         # the brightest markings' level in ``marks`` (99th percentile)
+
+
+def percentile_level(img: np.ndarray, pct: float) -> float:
+    """The ``pct`` percentile of ``img`` from a subsample (every 3rd row and column)."""
+    sub = img[::3, ::3].ravel()
+    if sub.size == 0:
+        return 0.0
+    k = min(sub.size - 1, int(pct / 100.0 * (sub.size - 1)))
+    return float(np.partition(sub, k)[k])
 
 
 def stretch(img: np.ndarray, pct: float) -> np.ndarray:
@@ -153,4 +163,5 @@ class Preprocessor:
         mask = exclusion_mask(edges.shape, self.cfg.exclude, w, h, x0, y0, scale)
         if mask is not None:
             edges = cv2.bitwise_and(edges, mask)
-        return Prepared(marks=marks, edges=edges, y0=y0, x0=x0, scale=scale, image_size=(w, h))
+        return Prepared(marks=marks, edges=edges, y0=y0, x0=x0, scale=scale, image_size=(w, h),
+                        paint=percentile_level(chan, 99.0))

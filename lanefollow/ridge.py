@@ -105,7 +105,7 @@ def _polyval(coef: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int = 0,
-             half_line: np.ndarray | None = None,
+             half_line: np.ndarray | None = None, paint: float = 255.0,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per profile: centre offset, validity and contrast.
 
@@ -117,7 +117,7 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int =
     band's, not the line's."""
     centre, ok, contrast, width = _ridge_centres(prof, offs, cfg)
     if outward and half_line is not None:
-        s_centre, s_ok, s_contrast = _step_centres(prof, offs, cfg, outward, half_line)
+        s_centre, s_ok, s_contrast = _step_centres(prof, offs, cfg, outward, half_line, paint)
         with np.errstate(invalid="ignore"):
             use = s_ok & (~ok | (width > WIDE_BAND * 2.0 * half_line))
         centre = np.where(use, s_centre, centre)
@@ -128,15 +128,19 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int =
 
 WIDE_BAND = 1.6  # a bright band this many expected marking widths wide is a line and a kerb
 STEP_CONTRAST = 2.0  # a step counts as a kerb-side marking only this many ridge contrasts high
+STEP_PAINT = 0.5     # ... with its bright side at least this share of the frame's paint level
 
 
 def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int,
-                  half_line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  half_line: np.ndarray, paint: float = 255.0,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-sided marking model: going outward from the dark lane side, the line's lane-side
     edge is the first rise to a level that holds for a whole marking width (texture further
     out on a kerb does not matter); the edge is that rise's half-height crossing and the centre
     lies half a marking width (``half_line``, from the camera geometry) outward of it. Only this
-    polarity (dark lane side) is accepted: the one a kerb outside the boundary gives."""
+    polarity (dark lane side) is accepted: the one a kerb outside the boundary gives. The
+    bright side must be paint-bright (``STEP_PAINT`` of ``paint``, the frame's brightest
+    markings): shadow edges, puddles and surface texture make steps too, at a fraction of it."""
     n_t, n_o = prof.shape
     p = prof if outward > 0 else prof[:, ::-1]   # lane side first, then outward
     pf = np.nan_to_num(p, nan=-np.inf)
@@ -167,6 +171,7 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
         xe = jc - 1 + np.clip((half - a0) / (a1 - a0), 0.0, 1.0)
         ok = (j1 >= c_lo) & (j < n_o) & (cnt >= np.maximum(1, (wl + 1) // 2))
         ok &= np.isfinite(contrast) & (contrast >= STEP_CONTRAST * cfg.ridge_min_contrast)
+        ok &= hi >= STEP_PAINT * paint
         # no dip to the lane side's level across the marking width (a marking, not a spot)
         low_in = np.where(band, pf, np.inf).min(axis=1)
         ok &= low_in >= lo + 0.35 * contrast
@@ -268,6 +273,8 @@ def _pca(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 CHUNK_PX = 24
+NEAR_DISTURBED = 0.6  # the straight near part kept is under this share of the arc ...
+FAR_START = 0.3       # ... then the part beyond this share of it is tested alone
 MAX_PROFILES = 150  # profiles along one line (longer lines are sampled more sparsely)
 MAX_CHUNKS = 30
 
@@ -299,7 +306,7 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
         o2 = offs(pb[1] + ts * u[1])
         prof = _profiles(prep, pb, u, nrm, ts, o2, excluded, cfg.ridge_smooth)
         hl = None if half_line is None else half_line(pb[1] + ts * u[1], float(u[1]))
-        centre, ok, _ = _centres(prof, o2, cfg, outward, hl)
+        centre, ok, _ = _centres(prof, o2, cfg, outward, hl, prep.paint)
         ok &= np.abs(np.nan_to_num(centre, nan=1e9)) <= 0.5 * o2[:, -1]
         if ok.sum() < 0.3 * len(ts):
             break
@@ -310,7 +317,21 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
     return cur
 
 
-def _near_straight(pts: np.ndarray, tol: float, min_len: float,
+def _straight_span(t: np.ndarray, c: np.ndarray, tol: float) -> float:
+    """The span over which centres ``c`` (across the line) at ``t`` (along it) stay within
+    ``tol`` of a straight line, from their parabola's second coefficient q: the best straight
+    line misses a parabola by up to |q| L^2 / 6 over a span L. Only the part of q that the
+    centres' noise cannot explain counts: var(q) is about 180 sigma^2 / (N span^4) for N
+    centres spread evenly over the span."""
+    span = float(np.ptp(t)) if t.size else 0.0
+    coef = _polyfit(t, c, 2)
+    sigma = float(np.std(c - _polyval(coef, t)))
+    q_err = math.sqrt(180.0 / max(len(t), 1)) * sigma / max(span, 1.0) ** 2
+    q = max(0.0, abs(float(coef[2])) - 2.0 * q_err)
+    return math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
+
+
+def _near_straight(pts: np.ndarray, tol: float, min_len: float, far_straight: bool = False,
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """The near part (from ``pts[0]``) that a straight line fits within ``tol`` px: (inlier
     points, line point, direction up, normal) or None.
@@ -329,17 +350,29 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float,
         q0 = pts[sel] - m
         t, c = q0 @ u, q0 @ nrm
         span = float(t.max() - t.min())
-        coef = _polyfit(t, c, 2)
-        # only a bend the noise of the centres cannot explain counts: var(q) is about
-        # 180 sigma^2 / (N span^4) for N centres spread evenly over the span
-        sigma = float(np.std(c - _polyval(coef, t)))
-        q_err = math.sqrt(180.0 / max(len(t), 1)) * sigma / max(span, 1.0) ** 2
-        q = max(0.0, abs(float(coef[2])) - 2.0 * q_err)
-        allowed = math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
+        allowed = _straight_span(t, c, tol)
         if span <= allowed * 1.02:
             break
         s_hi = max(min(allowed, 0.9 * span), 0.5 * span)
     p = pts[arc <= s_hi]
+    if far_straight and s_hi < NEAR_DISTURBED * arc[-1]:
+        # much of the line trimmed: a bend, or a disturbed near piece (a shadow across half
+        # the line, worn paint) bending the parabola. A circular bend curves all along, so its
+        # far part is no straighter than the whole; when the far part alone is straight, the
+        # near piece is a local disturbance and the line through the far part is the boundary
+        # (with the near centres that lie on it)
+        far = arc >= FAR_START * arc[-1]
+        if far.sum() >= 6:
+            m, u, nrm = _pca(pts[far])
+            q0 = pts - m
+            t, c = q0 @ u, q0 @ nrm
+            if _straight_span(t[far], c[far], tol) >= 1.02 * float(np.ptp(t[far])):
+                coef, inl_far = _robust_line(t[far], c[far])
+                r = c - (coef[0] + coef[1] * t)
+                sigma = float(np.std(r[far][inl_far]))
+                inl = np.abs(r) <= max(3.0 * sigma, 1.5 * tol)
+                if inl.sum() >= 6:
+                    p = pts[inl]
     m, u, nrm = _pca(p)
     q0 = p - m
     coef, inl = _robust_line(q0 @ u, q0 @ nrm)
@@ -407,7 +440,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         o2 = offs(p0[1] + ts * d[1])
         prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, contrast = _centres(prof, o2, cfg, outward,
-                                        half_line(p0[1] + ts * d[1], float(d[1])))
+                                        half_line(p0[1] + ts * d[1], float(d[1])), prep.paint)
         ok = _runs(ok, 3)
         if ok.sum() < min_support:
             return fit
@@ -419,7 +452,7 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         pts = p0[None, :] + t[:, None] * d[None, :] + c[:, None] * n[None, :]
         if k == 0:
             pts = _extend_near(prep, pts, offs, excluded, cfg, box, outward, half_line)
-        near = _near_straight(pts, cfg.straight_tol_px, min_len)
+        near = _near_straight(pts, cfg.straight_tol_px, min_len, cfg.far_straight)
         if near is None:
             return fit
         p, origin, dl, nl = near

@@ -114,13 +114,15 @@ def _cost(r: np.ndarray, huber: float) -> float:
 
 
 def bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int = 6,
-                  huber_px: float = 1.5) -> BAResult:
+                  huber_px: float = 1.5, rel_tol: float = 0.0) -> BAResult:
+    """Levenberg-Marquardt over ``prob``: at most ``iterations`` steps, stopping early once a
+    step lowers the cost by less than ``rel_tol`` of it (0: run them all)."""
     with one_blas_thread():
-        return _bundle_adjust(prob, K, iterations, huber_px)
+        return _bundle_adjust(prob, K, iterations, huber_px, rel_tol)
 
 
 def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
-                   huber_px: float) -> BAResult:
+                   huber_px: float, rel_tol: float = 0.0) -> BAResult:
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     poses = prob.poses.copy()
     points = prob.points.copy()
@@ -157,7 +159,7 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
                 U[k, 3:, 3:] += eye3                              # v stays 0
         gc = by_cam(g[o, :6])                                     # nv×6
         W = H[o, :6, 6:]                                          # camera-point blocks
-        improved = False
+        improved = small = False
         for _ in range(5):
             Vd = V + lam * (np.einsum("nii->ni", V)[:, :, None] * eye3 + 1e-9 * eye3)
             Vinv = _inv3(Vd)
@@ -187,12 +189,13 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
             r2, Xc2, z2, R2 = _residuals(new_poses, new_points, prob, fx, fy, cx, cy)
             c2 = _cost(r2, huber_px)
             if c2 < cost:
+                small = cost - c2 < rel_tol * cost
                 poses, points, r, Xc, z, R, cost = new_poses, new_points, r2, Xc2, z2, R2, c2
                 lam = max(lam / 3, 1e-7)
                 improved = True
                 break
             lam *= 10
-        if not improved or abs(cost0 - cost) < 1e-12:
+        if not improved or small or abs(cost0 - cost) < 1e-12:
             break
     return BAResult(poses, points, np.linalg.norm(r, axis=1), cost0, cost, it)
 
@@ -246,8 +249,8 @@ def build_window(keyframes: list, mapping, n_fixed: int = 1) -> WindowJob | None
 
 
 def solve_window(job: WindowJob, K: np.ndarray, iterations: int = 6,
-                 huber_px: float = 1.5) -> BAResult:
-    return bundle_adjust(job.prob, K, iterations, huber_px)
+                 huber_px: float = 1.5, rel_tol: float = 0.0) -> BAResult:
+    return bundle_adjust(job.prob, K, iterations, huber_px, rel_tol)
 
 
 def apply_window(job: WindowJob, res: BAResult, mapping, outlier_px: float = 4.0) -> None:

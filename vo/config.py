@@ -47,18 +47,20 @@ class VOConfig:
     # this recovers the accuracy lost by detecting SIFT on the half-size image.
     refine_matches: bool = True
     refine_window: int = 11
-    # KLT tracks kept alive (topped up at each keyframe). 600 tracks or 10 LK iterations cost
-    # less but lose too many tracks on the blurred TUM frames (rotation error per 10 frames
-    # 1.3 -> 2.3 deg on tum_fr1_rpy); 15 px windows are 25 % cheaper than 21 px at similar
-    # accuracy (kitti06 0.028 vs 0.022 m, TUM 1.5 vs 1.3 deg per 10 frames).
-    klt_features: int = 1000
-    klt_window: int = 15              # KLT window (px), pyramid levels, iterations per level
+    refine_fb_max_px: float = 1.0     # forward-backward check of the refinement
+    # KLT tracks kept alive (topped up at each keyframe), 11 px windows, 10 LK iterations, no
+    # forward-backward pass: outliers are removed by PnP RANSAC (mapped tracks) and the epipolar
+    # gate below (unmapped ones) instead. Measured against 1000 tracks / 15 px / 30 iterations /
+    # FB check: LK ~4x cheaper; Sim(3) ATE kitti06 0.032 vs 0.019 m (848x480: 0.063 vs 0.049),
+    # TUM fr1/rpy rotation RPE(10) 1.44 vs 1.87 deg, rendered kart runs (6 sequences, 10-30
+    # frames/s) 0.06-1.14 % vs 0.10-0.95 % of the path: the same band.
+    klt_features: int = 700
+    klt_window: int = 11              # KLT window (px), pyramid levels, iterations per level
     klt_levels: int = 3
-    klt_max_iter: int = 30
-    klt_fb_max_px: float = 1.0        # forward-backward check (0 = off)
+    klt_max_iter: int = 10
+    klt_fb_max_px: float = 0.0        # forward-backward check threshold (0 = no backward pass)
     # Tracks without a map point must agree with the epipolar geometry of the PnP pose to the
-    # keyframe within this many pixels (Sampson distance; 0 = off; mapped tracks are checked
-    # by PnP RANSAC).
+    # keyframe within this many pixels (Sampson distance; 0 = off).
     klt_epipolar_px: float = 2.0
     klt_min_tracks: int = 300         # re-detect (new keyframe) below this many live tracks
     # ---- relative pose ------------------------------------------------------------------------
@@ -92,10 +94,12 @@ class VOConfig:
     tri_max_reproj_px: float = 2.0
     # ---- bundle adjustment ------------------------------------------------------------------
     ba_window: int = 7                  # keyframes in the sliding window (0 = no BA)
-    # Levenberg-Marquardt iterations per window. Measured on the kitti06 windows (ORB+KLT and
-    # SIFT+BF): after 3 iterations < 0.5 % of the cost reduction that 10 would reach is left,
-    # and the next window continues from there; 3 instead of 6 halves the BA time.
-    ba_iterations: int = 3
+    # Levenberg-Marquardt iterations per window (at most), stopping once a step lowers the cost
+    # by less than ba_rel_tol of it. Measured on the kitti06 windows (ORB+KLT and SIFT+BF): the
+    # third step gains 0.01-0.4 %, the fourth 0.01-0.1 %, so most windows stop after 3-4 steps
+    # instead of 6, and the next window continues from there.
+    ba_iterations: int = 6
+    ba_rel_tol: float = 1e-3
     ba_every: int = 1                   # run the BA at every n-th keyframe
     # Solve the window in a background thread while the next frame's correspondences (KLT or
     # descriptor matching, which need the keyframe but not the map) are found; it is applied

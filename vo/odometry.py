@@ -77,7 +77,7 @@ class MonocularVO:
             cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)
         self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px,
                               max_iter=cfg.klt_max_iter)
-        self.refiner = (KLTTracker(cfg.refine_window, 1, cfg.klt_fb_max_px)
+        self.refiner = (KLTTracker(cfg.refine_window, 1, cfg.refine_fb_max_px)
                         if cfg.refine_matches and not self.klt_mode else None)
         self._kf_pyr = None
         self.map = MapPoints()
@@ -510,7 +510,7 @@ def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
     job = build_window([vo.kfs[i] for i in ids if len(vo.kfs[i].xy)], vo.map, n_fixed=1)
     if job is None:
         return
-    args = (job, vo.K, vo.cfg.ba_iterations, vo.cfg.ba_huber_px)
+    args = (job, vo.K, vo.cfg.ba_iterations, vo.cfg.ba_huber_px, vo.cfg.ba_rel_tol)
     if vo.cfg.ba_async:
         if vo._ba_pool is None:
             vo._ba_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kartvo-ba")
