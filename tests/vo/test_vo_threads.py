@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import dataset
-from vo.ba import _jacobians, _residuals, BAProblem
+from vo.ba import BAProblem, _jacobians, _residuals
 from vo.config import VOConfig
 from vo.odometry import run_vo
 from vo.pose import epipolar_errors_px, inv_T, make_T
