@@ -140,6 +140,7 @@ class LaneConfig:
     side_clahe_clip: float = 0.0        # no CLAHE: it lifts the coarse texture
     side_canny: tuple[float, float] = (20.0, 60.0)  # ... and the boundary's edges soft
     side_hough_votes: float = 0.15      # of the ROS length along the boundary
+    side_process_scale: float = 1.0     # Hough of the side cameras on the ROS downscaled by this
 
     # --- fusion and throttle -------------------------------------------------------------------
     both_sides_rule: str = "right"      # seed: when both side values are non-zero, S_Right wins

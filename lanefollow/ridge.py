@@ -117,12 +117,15 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int =
     band's, not the line's."""
     centre, ok, contrast, width = _ridge_centres(prof, offs, cfg)
     if outward and half_line is not None:
-        s_centre, s_ok, s_contrast = _step_centres(prof, offs, cfg, outward, half_line, paint)
         with np.errstate(invalid="ignore"):
-            use = s_ok & (~ok | (width > WIDE_BAND * 2.0 * half_line))
-        centre = np.where(use, s_centre, centre)
-        contrast = np.where(use, s_contrast, contrast)
-        ok = ok | use
+            need = np.flatnonzero(~ok | (width > WIDE_BAND * 2.0 * half_line))
+        if need.size:  # only the profiles the ridge does not explain
+            s_centre, s_ok, s_contrast = _step_centres(prof[need], offs[need], cfg, outward,
+                                                       half_line[need], paint)
+            use = need[s_ok]
+            centre[use] = s_centre[s_ok]
+            contrast[use] = s_contrast[s_ok]
+            ok[use] = True
     return centre, ok, contrast
 
 
@@ -277,6 +280,7 @@ NEAR_DISTURBED = 0.6  # the straight near part kept is under this share of the a
 FAR_START = 0.3       # ... then the part beyond this share of it is tested alone
 MAX_PROFILES = 150  # profiles along one line (longer lines are sampled more sparsely)
 MAX_CHUNKS = 30
+PRECHECK_STEP = 4  # the quick look at a coarse line samples every 4th profile
 
 
 def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], np.ndarray],
@@ -385,7 +389,7 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float, far_straight: bo
 
 
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
-                passes: int = 2, side: int = 0) -> MarkingFit | None:
+                passes: int = 1, side: int = 0) -> MarkingFit | None:
     """The marking centre line near the coarse line, or None when no marking supports it.
 
     Pass 1 measures centres along the coarse line, follows the marking down to its near end
@@ -437,6 +441,16 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         d = (p1 - p0) / length
         n = np.array([-d[1], d[0]])
         ts = np.arange(0.0, length, max(1.0, length / MAX_PROFILES))
+        if k == 0 and ts.size >= 4 * PRECHECK_STEP:
+            # most coarse lines carry no marking: every PRECHECK_STEP-th profile first, and
+            # give up when they hold well under the support needed
+            sub = ts[::PRECHECK_STEP]
+            o_s = offs(p0[1] + sub * d[1])
+            _, ok_s, _ = _centres(_profiles(prep, p0, d, n, sub, o_s, excluded,
+                                            cfg.ridge_smooth), o_s, cfg, outward,
+                                  half_line(p0[1] + sub * d[1], float(d[1])), prep.paint)
+            if ok_s.sum() * PRECHECK_STEP < 0.5 * min_support:
+                return fit
         o2 = offs(p0[1] + ts * d[1])
         prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, contrast = _centres(prof, o2, cfg, outward,

@@ -8,6 +8,7 @@ the point blocks (3×3 each) are eliminated in one vectorised pass.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -58,8 +59,8 @@ class _SegmentSum:
     or one ``bincount`` per matrix entry)."""
 
     def __init__(self, index: np.ndarray, n: int) -> None:
-        self.order = np.argsort(index, kind="stable")
-        s = index[self.order]
+        self.order = None if np.all(index[1:] >= index[:-1]) else np.argsort(index, kind="stable")
+        s = index if self.order is None else index[self.order]
         self.starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]]) if len(s) else np.zeros(0, int)
         self.keys = s[self.starts]
         self.n = n
@@ -67,7 +68,8 @@ class _SegmentSum:
     def __call__(self, values: np.ndarray) -> np.ndarray:
         out = np.zeros((self.n, *values.shape[1:]))
         if len(self.starts):
-            out[self.keys] = np.add.reduceat(values[self.order], self.starts, axis=0)
+            v = values if self.order is None else values[self.order]
+            out[self.keys] = np.add.reduceat(v, self.starts, axis=0)
         return out
 
 
@@ -124,6 +126,9 @@ def bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int = 6,
 def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
                    huber_px: float, rel_tol: float = 0.0) -> BAResult:
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    # observations sorted by point: the per-point sums are then contiguous segments
+    perm = np.argsort(prob.pt, kind="stable")
+    prob = dataclasses.replace(prob, cam=prob.cam[perm], pt=prob.pt[perm], uv=prob.uv[perm])
     poses = prob.poses.copy()
     points = prob.points.copy()
     C, P = len(poses), len(points)
@@ -134,7 +139,13 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
     m6 = 6 * nv
     o = vidx[prob.cam] >= 0                 # observations by a camera that moves
     ci, po = vidx[prob.cam[o]], prob.pt[o]
-    by_pt, by_cam, by_pt_var = _SegmentSum(prob.pt, P), _SegmentSum(ci, nv), _SegmentSum(po, P)
+    by_pt, by_pt_var = _SegmentSum(prob.pt, P), _SegmentSum(po, P)
+    # per-camera sums (a handful of cameras): one-hot matrix products, all observations / the
+    # moving cameras' ones
+    onehot_all = np.zeros((nv, len(prob.cam)))
+    onehot_all[ci, np.flatnonzero(o)] = 1.0
+    onehot = np.zeros((nv, len(ci)))
+    onehot[ci, np.arange(len(ci))] = 1.0
     eye3, eye6 = np.eye(3), np.eye(6)
     cfix = None if prob.centre_fixed is None else prob.centre_fixed[prob.cam]
     r, Xc, z, R = _residuals(poses, points, prob, fx, fy, cx, cy)
@@ -153,11 +164,11 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
         g = -(wJt @ r[:, :, None])[:, :, 0]                       # O×9
         V = by_pt(H[:, 6:, 6:])                                   # P×3×3
         gx = by_pt(g[:, 6:])                                      # P×3
-        U = by_cam(H[o, :6, :6])                                  # nv×6×6
+        U = (onehot_all @ H.reshape(len(H), 81)).reshape(nv, 9, 9)[:, :6, :6].copy()
         if prob.centre_fixed is not None:
             for k in np.flatnonzero(prob.centre_fixed[var]):
                 U[k, 3:, 3:] += eye3                              # v stays 0
-        gc = by_cam(g[o, :6])                                     # nv×6
+        gc = onehot_all @ g[:, :6]                                # nv×6
         W = H[o, :6, 6:]                                          # camera-point blocks
         improved = small = False
         for _ in range(5):
@@ -173,7 +184,7 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
             S = -(Yd.reshape(m6, 3 * P) @ Ad.reshape(m6, 3 * P).T)
             for k in range(nv):
                 S[6 * k:6 * k + 6, 6 * k:6 * k + 6] += Ud[k]
-            b = (gc - by_cam((Y @ gx[po][:, :, None])[:, :, 0])).reshape(-1)
+            b = (gc - onehot @ (Y @ gx[po][:, :, None])[:, :, 0]).reshape(-1)
             try:
                 dc = np.linalg.solve(S, b) if nv else np.zeros(0)
             except np.linalg.LinAlgError:
@@ -197,7 +208,9 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
             lam *= 10
         if not improved or small or abs(cost0 - cost) < 1e-12:
             break
-    return BAResult(poses, points, np.linalg.norm(r, axis=1), cost0, cost, it)
+    errors = np.empty(len(perm))
+    errors[perm] = np.linalg.norm(r, axis=1)          # in the caller's observation order
+    return BAResult(poses, points, errors, cost0, cost, it)
 
 
 @dataclass(frozen=True)
