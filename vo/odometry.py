@@ -449,12 +449,13 @@ class MonocularVO:
         """
         cfg = self.cfg
         sel = np.zeros(0, dtype=np.int64) if sel is None else np.asarray(sel, dtype=np.int64)
+        deferred = False
         if self.klt_mode:
             keep_raw, keep_u = ob.raw_cur[sel], ob.p_cur[sel]
-            mask = occupancy_mask(image.shape, keep_raw, radius=max(4, self.klt.win[0] // 2))
-            want = cfg.klt_features - len(keep_raw)
-            f_raw = (self.extractor.detect(image, mask, n=want).xy if want > 0
-                     else np.zeros((0, 2)))
+            # new corners have no map point, so the BA does not need them: they are detected
+            # once it runs (unless the kept tracks alone are too few for a keyframe)
+            deferred = len(keep_raw) >= max(cfg.min_inliers, 8)
+            f_raw = np.zeros((0, 2)) if deferred else self._new_corners(image, keep_raw)
             raw = np.vstack((keep_raw, f_raw))
             xy = np.vstack((keep_u, self.camera.undistort_points(f_raw)))
             desc = None
@@ -496,7 +497,21 @@ class MonocularVO:
         if self.initialised:
             for hook in self._kf_hooks:
                 hook(self, kf)
+        if deferred:
+            f_raw = self._new_corners(image, keep_raw)
+            kf.raw_xy = np.vstack((kf.raw_xy, f_raw))
+            kf.xy = np.vstack((kf.xy, self.camera.undistort_points(f_raw)))
+            kf.pids = np.concatenate((kf.pids, np.full(len(f_raw), -1, dtype=np.int64)))
+            self._trk_raw, self._trk_kf = kf.raw_xy.copy(), np.arange(len(kf.raw_xy))
         return kf
+
+    def _new_corners(self, image: np.ndarray, keep_raw: np.ndarray) -> np.ndarray:
+        """KLT seeds (raw pixels) away from the tracks kept, up to ``klt_features`` in all."""
+        want = self.cfg.klt_features - len(keep_raw)
+        if want <= 0:
+            return np.zeros((0, 2))
+        mask = occupancy_mask(image.shape, keep_raw, radius=max(4, self.klt.win[0] // 2))
+        return self.extractor.detect(image, mask, n=want).xy
 
 
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
