@@ -225,10 +225,20 @@ class MonocularVO:
         pnp = solve_pnp(self.map.xyz[pids[has]], ob.p_cur[has], self.K,
                         threshold=cfg.pnp_threshold_px, iterations=cfg.pnp_iterations,
                         min_inliers=cfg.min_pnp_points)
-        if not pnp.ok:
-            return self._recover(frame, ts, ob, image)
-        T = pnp.T_cw
-        good = ~has
+        if pnp.ok:
+            T = pnp.T_cw
+            good = ~has
+            good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
+            n_seen = pnp.n_inliers
+        else:
+            # too few of the keyframe's map points: the window's points, found by projection
+            # from the constant-velocity prediction (descriptor modes)
+            found = self._track_motion_model(frame, ob)
+            if found is None:
+                return self._recover(frame, ts, ob, image)
+            T, n_seen = found
+            good = ~has
+            good[np.isin(ob.cur_idx, ob.extra_cur)] = False    # those now have a map point
         if self.klt_mode and cfg.klt_epipolar_px > 0 and good.any():
             # tracks without a map point: keep those consistent with the PnP pose's epipolar
             # geometry to the keyframe (the mapped ones are checked by PnP itself)
@@ -236,10 +246,10 @@ class MonocularVO:
             err = epipolar_errors_px(T @ inv_T(kf.T_cw), kf.xy[ob.kf_i[u]], ob.p_cur[u],
                                      self.K)
             good[u[err > cfg.klt_epipolar_px]] = False
-        good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
+            if pnp.ok:
+                good[np.flatnonzero(has)[pnp.inliers]] = True
         sel = np.flatnonzero(good)
-        n_seen = pnp.n_inliers
-        if self.matcher is not None and cfg.search_radius_px > 0:
+        if pnp.ok and self.matcher is not None and cfg.search_radius_px > 0:
             T, n_seen = self._search_by_projection(T, ob, pids[has][pnp.inliers],
                                                    np.flatnonzero(has)[pnp.inliers])
         self._remember(frame, T)
@@ -421,6 +431,36 @@ class MonocularVO:
                 rec.status = "tracked"
         self._pending.clear()
 
+    def _track_motion_model(self, frame: int,
+                            ob: Observation) -> tuple[np.ndarray, int] | None:
+        """Pose from the window's map points projected with the constant-velocity prediction
+        and matched to this frame's features (within 3x ``search_radius_px``), then PnP.
+
+        Sets ``ob.extra_cur`` / ``ob.extra_pid`` to the inlier matches. ``None`` if there is
+        no prediction, no descriptor map or too few inliers.
+        """
+        cfg = self.cfg
+        if (self.matcher is None or self.map.desc is None or ob.feats is None
+                or len(self._last_T) < 2 or cfg.search_radius_px <= 0):
+            return None
+        pred = self._predict(frame)
+        ids = self.window_ids(max(cfg.ba_window, 3))
+        cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
+        cand = cand[self.map.valid(cand)]
+        f, c = match_by_projection(pred, self.map.xyz[cand], self.map.desc[cand], ob.feats_u,
+                                   ob.feats.descriptors, self.K, self.camera.size,
+                                   3 * cfg.search_radius_px, ob.max_dist)
+        if len(f) < cfg.min_pnp_points:
+            return None
+        pnp = solve_pnp(self.map.xyz[cand[c]], ob.feats_u[f], self.K,
+                        threshold=cfg.pnp_threshold_px, iterations=cfg.pnp_iterations,
+                        min_inliers=cfg.min_pnp_points)
+        if not pnp.ok:
+            return None
+        ob.extra_cur, ob.extra_pid = f[pnp.inliers], cand[c][pnp.inliers]
+        log.debug("frame %d: tracked by the motion model (%d map points)", frame, pnp.n_inliers)
+        return pnp.T_cw, pnp.n_inliers
+
     def _recover(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
         """PnP failed: relative pose to the keyframe, scaled by the predicted motion."""
         cfg = self.cfg
@@ -430,8 +470,19 @@ class MonocularVO:
         if rel.kind == "failed":
             return self._filled(ts, ob.n_before, ob.n_after, ob, image)
         pred = self._predict(frame)
-        dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
-        T = make_T(rel.R, rel.t * dist) @ kf.T_cw
+        if rel.kind == "rotation":
+            # too little parallax for a direction: the rotation, and the predicted translation
+            # (a zero step here would make the motion model, and with it the scale, collapse)
+            T = make_T(rel.R, (pred @ inv_T(kf.T_cw))[:3, 3]) @ kf.T_cw
+            if len(ob.kf_i) >= 3 * cfg.min_inliers:
+                # the keyframe is still well in view: keep it (a keyframe from a pair without
+                # parallax triangulates nothing and starves the map)
+                self._remember(frame, T)
+                return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "rotation", rel.n_inliers,
+                                   ob.n_before, ob.n_after)
+        else:
+            dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
+            T = make_T(rel.R, rel.t * dist) @ kf.T_cw
         self._remember(frame, T)
         new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), kf)
         if new is None:
