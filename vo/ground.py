@@ -1,17 +1,24 @@
 """Absolute scale from a known camera height: fit the ground plane under the camera.
 
-Per keyframe, the map points it sees below the horizon are fitted with a RANSAC plane whose
-normal is close to the camera's y axis (down); the camera's distance to that plane, in map units,
-against the known height in metres, gives the metric scale there. Scales are smoothed over
-neighbouring keyframes and applied to each frame's motion, so the scale cannot drift.
+Two sources of ground points, each fitted with a RANSAC plane whose normal is close to the
+camera's y axis (down): the map points a keyframe sees below the horizon, and road-region
+corners tracked from each frame into the next (:func:`track_ground`) and triangulated with the
+two frames' final poses. The second is what a kart needs: its camera is 19 cm above a road
+whose near texture flows too fast, and is too smooth for SIFT, to enter the map (measured on
+rendered 30 frames/s kart runs: SIFT keyframes see 0-2 mapped road points). The camera's
+distance to the plane, in map units, against the known height in metres gives the metric scale
+there. Scales are smoothed over neighbouring estimates and applied to each frame's motion, so
+the scale cannot drift.
 """
 
 from __future__ import annotations
 
 import logging
 
+import cv2
 import numpy as np
 
+from vo.pose import triangulate
 from vo.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -68,6 +75,55 @@ def ground_height(Xc: np.ndarray, uv: np.ndarray, size: tuple[int, int], cx: flo
     return h if h > 0 else None
 
 
+def road_mask(shape: tuple[int, int], cx: float, cy: float,
+              roi: tuple[float, float] = (0.25, 0.35)) -> np.ndarray:
+    """uint8 mask (255 = road region) of :func:`ground_height`'s candidate region."""
+    h, w = shape[:2]
+    m = np.zeros((h, w), np.uint8)
+    y0 = int(np.ceil(cy + roi[0] * (h - cy)))
+    x0, x1 = int(np.floor(cx - roi[1] * w)), int(np.ceil(cx + roi[1] * w))
+    m[max(y0, 0):, max(x0, 0):min(x1, w)] = 255
+    return m
+
+
+def track_ground(grey0: np.ndarray, grey1: np.ndarray, mask: np.ndarray, n: int = 150,
+                 window: int = 21, levels: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Corners of the road region (``mask``) of ``grey0`` tracked into ``grey1`` (raw pixels,
+    N×2 each), kept where the backward track returns within 1 px.
+
+    Asphalt is weakly textured: corners are accepted down to a low quality level, and the wide
+    window and deep pyramid follow the fast flow of the road just in front of the camera.
+    """
+    none = np.zeros((0, 2))
+    pts = cv2.goodFeaturesToTrack(grey0, n, 0.001, 10, mask=mask, blockSize=7)
+    if pts is None or len(pts) < 3:
+        return none, none.copy()
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(grey0, grey1, pts, None, winSize=(window, window),
+                                          maxLevel=levels, criteria=crit)
+    if p1 is None:
+        return none, none.copy()
+    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey1, grey0, p1, None, winSize=(window, window),
+                                           maxLevel=levels, criteria=crit)
+    fb = np.linalg.norm((p0r - pts).reshape(-1, 2), axis=1)
+    ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0)
+    return pts.reshape(-1, 2)[ok].astype(np.float64), p1.reshape(-1, 2)[ok].astype(np.float64)
+
+
+def pair_ground_height(T0_cw: np.ndarray, T1_cw: np.ndarray, p0: np.ndarray, p1: np.ndarray,
+                       camera, cfg) -> float | None:
+    """Camera height above the ground (map units) at frame 0 from road points ``p0`` -> ``p1``
+    (undistorted pixels) of two frames with poses ``T0_cw``, ``T1_cw``."""
+    if len(p0) < cfg.ground_min_points:
+        return None
+    X, ok = triangulate(T0_cw, T1_cw, p0, p1, camera.K, 1.0, 0.3)
+    if ok.sum() < cfg.ground_min_points:
+        return None
+    Xc = X[ok] @ T0_cw[:3, :3].T + T0_cw[:3, 3]
+    return ground_height(Xc, p0[ok], camera.size, camera.cx, camera.cy,
+                         cfg.ground_max_tilt_deg, cfg.ground_min_points)
+
+
 def smooth_scales(kf_frames: np.ndarray, kf_scales: np.ndarray, n_frames: int,
                   sigma_kf: float = 50.0) -> np.ndarray:
     """Per-frame scale from noisy keyframe scales (NaN = unknown).
@@ -107,13 +163,23 @@ def apply_frame_scales(traj: Trajectory, scales: np.ndarray) -> Trajectory:
 
 
 def metric_trajectory(traj: Trajectory, keyframes: list, mapping, camera, cfg,
-                      stats=None) -> Trajectory:
+                      stats=None, pairs: list | None = None) -> Trajectory:
     """``traj`` in metres from the ground plane under each keyframe (``cfg.camera_height``).
 
-    ``keyframes``: ``vo.vomap.Keyframe`` list, ``mapping``: ``vo.vomap.MapPoints``; fills
-    ``stats.ground_keyframes`` / ``stats.metric_scale`` when given.
+    ``keyframes``: ``vo.vomap.Keyframe`` list, ``mapping``: ``vo.vomap.MapPoints``; ``pairs``:
+    road tracks ``(frame, p_frame, p_next)`` (undistorted pixels, frame -> frame + 1). Fills
+    ``stats.ground_keyframes`` (keyframes and frame pairs with a plane) / ``stats.metric_scale``
+    when given.
     """
     frames, scales = [], []
+    for i, p0, p1 in pairs or ():
+        if i + 1 >= len(traj):
+            continue
+        h = pair_ground_height(np.linalg.inv(traj.poses[i]), np.linalg.inv(traj.poses[i + 1]),
+                               p0, p1, camera, cfg)
+        if h is not None:
+            frames.append(i)
+            scales.append(cfg.camera_height / h)
     for kf in keyframes:
         ok = mapping.valid(kf.pids)
         if ok.sum() < cfg.ground_min_points:
@@ -123,7 +189,9 @@ def metric_trajectory(traj: Trajectory, keyframes: list, mapping, camera, cfg,
                           cfg.ground_max_tilt_deg, cfg.ground_min_points)
         frames.append(kf.frame)
         scales.append(np.nan if h is None else cfg.camera_height / h)
-    sc = np.array(scales, dtype=np.float64)
+    order = np.argsort(frames, kind="stable")
+    frames = list(np.asarray(frames)[order])
+    sc = np.array(scales, dtype=np.float64)[order]
     if stats is not None:
         stats.ground_keyframes = int(np.isfinite(sc).sum())
     if not np.isfinite(sc).any():

@@ -26,8 +26,8 @@ import numpy as np
 from vo.ba import WindowJob, apply_window, build_window, solve_window
 from vo.camera import PinholeCamera
 from vo.config import VOConfig
-from vo.features import FeatureExtractor, Features
-from vo.ground import metric_trajectory
+from vo.features import FeatureExtractor, Features, _to_gray
+from vo.ground import metric_trajectory, road_mask, track_ground
 from vo.guided import match_by_projection
 from vo.matching import DescriptorMatcher
 from vo.pose import (
@@ -101,6 +101,9 @@ class MonocularVO:
         self._trk_kf = np.zeros(0, dtype=np.int64)
         self._kf_hooks: list[Callable[[MonocularVO, Keyframe], None]] = []
         self._ba_pool: ThreadPoolExecutor | None = None
+        self._ground_pairs: list[tuple[int, np.ndarray, np.ndarray]] = []   # camera height
+        self._road_prev: tuple[np.ndarray, str] | None = None
+        self._road_mask: np.ndarray | None = None
         self._ba_job: tuple[WindowJob, Future] | None = None
         if cfg.ba_window:
             self._kf_hooks.append(_local_ba)
@@ -116,6 +119,8 @@ class MonocularVO:
         with one_blas_thread():
             pre = self.prepare(image) if prepared is None else prepared
             rec = self._process(image, float(timestamp), pre)
+            if self.cfg.camera_height is not None:
+                self._track_road(image, pre, rec)
         self.records.append(rec)
         st = self.stats
         st.frames += 1
@@ -139,8 +144,22 @@ class MonocularVO:
         traj = Trajectory(np.array([r.timestamp for r in self.records]), poses)
         if self.cfg.camera_height is not None and len(traj):
             traj = metric_trajectory(traj, list(self.kfs.values()), self.map, self.camera,
-                                     self.cfg, self.stats)
+                                     self.cfg, self.stats, self._ground_pairs)
         return traj
+
+    def _track_road(self, image: np.ndarray, pre: PreparedFrame, rec: FrameRecord) -> None:
+        """Road corners of the previous frame tracked into this one (for the camera-height
+        scale, triangulated at the end with the final poses)."""
+        grey = pre.grey if pre.grey is not None else _to_gray(image)
+        prev, self._road_prev = self._road_prev, (grey, rec.status)
+        if prev is None or prev[1] == "filled" or rec.status == "filled":
+            return
+        if self._road_mask is None or self._road_mask.shape != grey.shape[:2]:
+            self._road_mask = road_mask(grey.shape, self.camera.cx, self.camera.cy)
+        p0, p1 = track_ground(prev[0], grey, self._road_mask)
+        if len(p0):
+            self._ground_pairs.append((len(self.records) - 1, self.camera.undistort_points(p0),
+                                       self.camera.undistort_points(p1)))
 
     def finish_ba(self) -> None:
         """Wait for the background bundle adjustment, if one runs, and apply its result."""

@@ -98,10 +98,12 @@ def test_kitti_camera_height_gives_metric_scale(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(camera_height=1.65))
     gt = src.groundtruth
-    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05          # measured 0.040 m
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05          # measured 0.035 m
     e_se3 = ate(gt, res.trajectory, "se3").rmse
-    assert e_se3 <= 0.02 * gt.path_length()                     # measured 0.45 m (0.75 %)
-    assert res.stats.ground_keyframes >= 20
+    # measured 0.041 m (0.07 %) with the frame-to-frame road tracks (keyframe map points alone:
+    # 0.45 m, 0.75 %)
+    assert e_se3 <= 0.02 * gt.path_length()
+    assert res.stats.ground_keyframes >= 20                      # measured 93 planes
 
 
 def test_tum_rotation_dominant_distorted():
@@ -177,3 +179,16 @@ def test_kart_30fps_sparse_keyframes(kart30, features, matcher, max_kf):
     assert res.stats.keyframes <= max_kf * len(frames)   # measured 17 / 150, 16 / 150
     assert len(res.stats.failed) == 0
     assert res.stats.status.count("tracked") >= len(frames) // 2
+
+
+@pytest.mark.parametrize("features,matcher", [("sift", "bf"), ("orb", "klt")])
+def test_kart_camera_height_gives_metric_scale(kart30, features, matcher):
+    # the kart camera is 19 cm above the road; SIFT keyframes see almost no mapped road points
+    # (before the road tracks: no plane at all, SE(3) ATE 4.5 % of the path)
+    src, frames = kart30
+    res = run_vo(frames, src.camera, VOConfig(features=features, matcher=matcher,
+                                              camera_height=0.19))
+    gt = src.groundtruth
+    e_se3 = ate(gt, res.trajectory, "se3").rmse
+    assert e_se3 <= 0.01 * gt.path_length()     # measured 0.19 % (sift), 0.14 % (klt)
+    assert res.stats.ground_keyframes >= 50      # measured 123 / 141 of 150 frames

@@ -115,7 +115,7 @@ def main(argv: list[str]) -> int:
     print(f"  time: {st.ms_per_frame:.1f} ms/frame ({1000 / max(st.ms_per_frame, 1e-9):.1f} "
           "frames/s)")
     if cfg.camera_height is not None:
-        print(f"  metric scale from the ground plane: {st.ground_keyframes} keyframes, "
+        print(f"  metric scale from the ground plane: {st.ground_keyframes} plane fits, "
               f"{st.metric_scale:.4g} m per map unit")
     gt = src.groundtruth
     sc = score(gt, tr) if gt is not None else None
