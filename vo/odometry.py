@@ -497,6 +497,8 @@ class MonocularVO:
                 # the keyframe is still well in view: keep it (a keyframe from a pair without
                 # parallax triangulates nothing and starves the map)
                 self._remember(frame, T)
+                if self.klt_mode:
+                    self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur, ob.kf_i
                 return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "rotation", rel.n_inliers,
                                    ob.n_before, ob.n_after)
         else:
