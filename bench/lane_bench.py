@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
@@ -92,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     t_centre, t_left, t_right = med["centre"], med["left"], med["right"]
     per = times["all"]
     h, w = data[0][0].shape[:2]
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"machine load average (1, 5, 15 min): {load} on {os.cpu_count()} cores")
     print(f"lane decision benchmark, {len(data)} frames, centre {w}x{h}, side "
           f"{data[0][1].shape[1]}x{data[0][1].shape[0]}, 1 OpenCV thread (medians of 3 "
           f"interleaved passes)")

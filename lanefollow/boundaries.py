@@ -10,7 +10,9 @@ near-by parallel edges such as the far edge of the marking, road edges and barri
 strongest of them, averaged with its near-duplicates, seeds the marking fit. When that first fit
 is short, up to ``rival_fits`` further lines of the same band are fitted too, and one with more
 than 1.5 times its support replaces it (a tyre mark or painted sign found first loses to the
-boundary that outlasts it).
+boundary that outlasts it). When the two sides' fits are not a lane width apart on the ground,
+the pair of the bands' fits and rivals that is (best supported) is taken before one side is
+dropped (a puddle edge found first loses to the boundary beside it).
 """
 
 from __future__ import annotations
@@ -140,6 +142,11 @@ class LaneDetector:
                 # (a puddle edge or a painted sign found first loses to the boundary)
                 pair = self._width_pair(results["left"], results["right"], width, height)
                 if pair is not None:
+                    for name, new, old in (("left", pair[0], left), ("right", pair[1], right)):
+                        if new is not old:
+                            results[name] = SideResult(new, f"rival fit on {new.support} "
+                                                            "profiles, a lane width from the "
+                                                            "other side")
                     left, right = pair
                     ratio = None
             if ratio is not None and abs(ratio - 1.0) > cfg.width_tolerance:

@@ -104,6 +104,17 @@ class LaneConfig:
     #                                     line against a bright kerb: its centre is half this
     #                                     outward of the step (World Athletics lane lines and
     #                                     the vo.sim paint: 5 cm); 0 = two-sided ridges only
+    step_wide_band: float = 2.5         # a bright band this many marking widths wide (plus the
+    #                                     blur's 2 sigma) is a line and a kerb, not a line alone
+    #                                     (vo.sim kerbs: 25 cm beside 5 cm lines; lower values
+    #                                     also catch merely blurred far lines, measured: 1.6
+    #                                     biases the exact-geometry test lines by 2-4 px)
+    step_contrast: float = 2.0          # a step is this many ridge_min_contrast high ...
+    step_paint: float = 0.5             # ... and its bright side at least this share of the
+    #                                     frame's paint level (99th percentile of the ROI):
+    #                                     shadow, puddle and surface edges are steps too, at a
+    #                                     fraction of it (probed: a UTrack shadow edge ~0.3 of
+    #                                     it, circuit kerb-side lines 0.6-0.85)
     straight_tol_px: float = 1.0        # keep the near part that a line fits within this
     far_straight: bool = True           # when the near-straight trim keeps < 60 % of a line
     #                                     but its far 70 % alone is straight, the near piece is
@@ -140,7 +151,6 @@ class LaneConfig:
     side_clahe_clip: float = 0.0        # no CLAHE: it lifts the coarse texture
     side_canny: tuple[float, float] = (20.0, 60.0)  # ... and the boundary's edges soft
     side_hough_votes: float = 0.15      # of the ROS length along the boundary
-    side_process_scale: float = 1.0     # Hough of the side cameras on the ROS downscaled by this
 
     # --- fusion and throttle -------------------------------------------------------------------
     both_sides_rule: str = "right"      # seed: when both side values are non-zero, S_Right wins

@@ -55,8 +55,7 @@ class OffTrackDetector:
                            ridge_per_row=0.0, ridge_halfwidth=cfg.side_ridge_halfwidth,
                            hough_votes=cfg.side_hough_votes, blur_ksize=cfg.side_blur_ksize,
                            canny_low=cfg.side_canny[0], canny_high=cfg.side_canny[1],
-                           clahe_clip=cfg.side_clahe_clip,
-                           process_scale=cfg.side_process_scale)
+                           clahe_clip=cfg.side_clahe_clip)
         self.pre = Preprocessor(self.cfg, channel=cfg.side_channel)
         self.gain = cfg.offtrack_gain
         self.sign = 1.0 if camera == "left" else -1.0

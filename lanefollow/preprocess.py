@@ -68,14 +68,14 @@ def percentile_level(img: np.ndarray, pct: float) -> float:
     return float(np.partition(sub, k)[k])
 
 
-def stretch(img: np.ndarray, pct: float) -> np.ndarray:
-    """Scale so that the ``pct`` percentile maps to 255 (from a subsample; never amplifies more
-    than 8x, so a frame of pure noise is not blown up into edges)."""
-    sub = img[::3, ::3].ravel()
-    if sub.size == 0:
+def stretch(img: np.ndarray, pct: float, hi: float | None = None) -> np.ndarray:
+    """Scale so that the ``pct`` percentile (``hi`` when already known) maps to 255 (from a
+    subsample; never amplifies more than 8x, so a frame of pure noise is not blown up into
+    edges)."""
+    if img.size == 0:
         return img
-    k = min(sub.size - 1, int(pct / 100.0 * (sub.size - 1)))
-    hi = float(np.partition(sub, k)[k])
+    if hi is None:
+        hi = percentile_level(img, pct)
     gain = min(8.0, 255.0 / max(hi, 1.0))
     if abs(gain - 1.0) < 0.05:
         return img
@@ -155,8 +155,10 @@ class Preprocessor:
         small = chan
         if scale != 1.0:
             small = cv2.resize(chan, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        paint = percentile_level(chan, 99.0)
         if self.cfg.normalize_pct > 0:
-            small = stretch(small, self.cfg.normalize_pct)
+            small = stretch(small, self.cfg.normalize_pct,
+                            paint if small is chan and self.cfg.normalize_pct == 99.0 else None)
         if self.kernel is not None:
             small = cv2.dilate(small, self.kernel)
         edges = cv2.Canny(small, self.cfg.canny_low, self.cfg.canny_high)
@@ -164,4 +166,4 @@ class Preprocessor:
         if mask is not None:
             edges = cv2.bitwise_and(edges, mask)
         return Prepared(marks=marks, edges=edges, y0=y0, x0=x0, scale=scale, image_size=(w, h),
-                        paint=percentile_level(chan, 99.0))
+                        paint=paint)

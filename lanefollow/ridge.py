@@ -9,6 +9,14 @@ robust straight line through those centres, trimmed from the far end until it is
 far part, so the marking is first followed down to its near end in short chunks along its local
 tangent. The profile window widens with the distance below the horizon (``ridge_per_row``): a
 marking near the kart is many times wider than one near the horizon.
+
+A boundary whose side is known also has a one-sided (step) model: a line painted against a bright
+kerb stripe merges with it into one wide band, or a step to the window's end, so no ridge shows.
+Then the line's centre is half a marking width (``marking_width_cm``, in px from the camera
+geometry) outward of the band's lane-side edge, provided the band is paint-bright (shadow, puddle
+and surface edges are steps too, but dull). When the straight-near trim keeps little of a line
+whose far part alone is straight (``far_straight``), the near piece was a disturbance (a shadow
+across half the line, worn paint) and the line through the far part is kept instead.
 """
 
 from __future__ import annotations
@@ -118,8 +126,18 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int =
     centre, ok, contrast, width = _ridge_centres(prof, offs, cfg)
     if outward and half_line is not None:
         with np.errstate(invalid="ignore"):
-            need = np.flatnonzero(~ok | (width > WIDE_BAND * 2.0 * half_line))
-        if need.size:  # only the profiles the ridge does not explain
+            # (the pre-processing blur widens a narrow marking by up to about 2 sigma)
+            sigma = 0.3 * ((max(cfg.blur_ksize, 1) - 1) * 0.5 - 1.0) + 0.8  # OpenCV's default
+            wide = width > cfg.step_wide_band * 2.0 * half_line + 2.0 * sigma
+            need = np.flatnonzero(~ok | wide)
+        if need.size:
+            # the step's bright side must reach step_paint x paint (see _step_centres): a
+            # profile with nothing that bright outward of its lane-side fifth is no step
+            q = max(2, prof.shape[1] // 5)
+            part = prof[need, q:] if outward > 0 else prof[need, :-q]
+            with np.errstate(invalid="ignore"):
+                need = need[np.nan_to_num(part, nan=-np.inf).max(axis=1) >= cfg.step_paint * paint]
+        if need.size >= 3:  # the profiles the ridge does not explain (a run of 3 or more)
             s_centre, s_ok, s_contrast = _step_centres(prof[need], offs[need], cfg, outward,
                                                        half_line[need], paint)
             use = need[s_ok]
@@ -127,11 +145,6 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int =
             contrast[use] = s_contrast[s_ok]
             ok[use] = True
     return centre, ok, contrast
-
-
-WIDE_BAND = 1.6  # a bright band this many expected marking widths wide is a line and a kerb
-STEP_CONTRAST = 2.0  # a step counts as a kerb-side marking only this many ridge contrasts high
-STEP_PAINT = 0.5     # ... with its bright side at least this share of the frame's paint level
 
 
 def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int,
@@ -142,7 +155,7 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
     out on a kerb does not matter); the edge is that rise's half-height crossing and the centre
     lies half a marking width (``half_line``, from the camera geometry) outward of it. Only this
     polarity (dark lane side) is accepted: the one a kerb outside the boundary gives. The
-    bright side must be paint-bright (``STEP_PAINT`` of ``paint``, the frame's brightest
+    bright side must be paint-bright (``cfg.step_paint`` of ``paint``, the frame's brightest
     markings): shadow edges, puddles and surface texture make steps too, at a fraction of it."""
     n_t, n_o = prof.shape
     p = prof if outward > 0 else prof[:, ::-1]   # lane side first, then outward
@@ -153,7 +166,8 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
     idx = np.arange(n_o)[None, :]
     c_lo, c_hi = n_o // 4, n_o - n_o // 4
     # coarse edge: the first sample from the lane side clearly above the lane side's level
-    rise = (pf >= (lo + 2.0 * cfg.ridge_min_contrast)[:, None]) & (idx >= q) & (idx < c_hi)
+    rise = ((pf >= (lo + cfg.step_contrast * cfg.ridge_min_contrast)[:, None]) & (idx >= q)
+            & (idx < c_hi))
     j1 = np.where(rise, idx, n_o).min(axis=1)
     wl = np.clip(np.round(2.0 * half_line / step).astype(int), 1, n_o)
     band = (idx >= j1[:, None]) & (idx < (j1 + wl)[:, None])
@@ -173,8 +187,8 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
         a0, a1 = p[rows, jc - 1], p[rows, jc]
         xe = jc - 1 + np.clip((half - a0) / (a1 - a0), 0.0, 1.0)
         ok = (j1 >= c_lo) & (j < n_o) & (cnt >= np.maximum(1, (wl + 1) // 2))
-        ok &= np.isfinite(contrast) & (contrast >= STEP_CONTRAST * cfg.ridge_min_contrast)
-        ok &= hi >= STEP_PAINT * paint
+        ok &= np.isfinite(contrast) & (contrast >= cfg.step_contrast * cfg.ridge_min_contrast)
+        ok &= hi >= cfg.step_paint * paint
         # no dip to the lane side's level across the marking width (a marking, not a spot)
         low_in = np.where(band, pf, np.inf).min(axis=1)
         ok &= low_in >= lo + 0.35 * contrast
@@ -280,7 +294,6 @@ NEAR_DISTURBED = 0.6  # the straight near part kept is under this share of the a
 FAR_START = 0.3       # ... then the part beyond this share of it is tested alone
 MAX_PROFILES = 150  # profiles along one line (longer lines are sampled more sparsely)
 MAX_CHUNKS = 30
-PRECHECK_STEP = 4  # the quick look at a coarse line samples every 4th profile
 
 
 def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], np.ndarray],
@@ -389,7 +402,7 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float, far_straight: bo
 
 
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
-                passes: int = 1, side: int = 0) -> MarkingFit | None:
+                passes: int = 2, side: int = 0) -> MarkingFit | None:
     """The marking centre line near the coarse line, or None when no marking supports it.
 
     Pass 1 measures centres along the coarse line, follows the marking down to its near end
@@ -441,16 +454,6 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         d = (p1 - p0) / length
         n = np.array([-d[1], d[0]])
         ts = np.arange(0.0, length, max(1.0, length / MAX_PROFILES))
-        if k == 0 and ts.size >= 4 * PRECHECK_STEP:
-            # most coarse lines carry no marking: every PRECHECK_STEP-th profile first, and
-            # give up when they hold well under the support needed
-            sub = ts[::PRECHECK_STEP]
-            o_s = offs(p0[1] + sub * d[1])
-            _, ok_s, _ = _centres(_profiles(prep, p0, d, n, sub, o_s, excluded,
-                                            cfg.ridge_smooth), o_s, cfg, outward,
-                                  half_line(p0[1] + sub * d[1], float(d[1])), prep.paint)
-            if ok_s.sum() * PRECHECK_STEP < 0.5 * min_support:
-                return fit
         o2 = offs(p0[1] + ts * d[1])
         prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, contrast = _centres(prof, o2, cfg, outward,

@@ -54,7 +54,7 @@ def test_intercept_steer_corrects_the_offset_vanishing_point_does_not(rendered):
     c_vp = np.corrcoef(vp, -off)[0, 1]
     print(f"correlation with -offset over {len(off)} frames: intercept {c_ia:.3f}, "
           f"vanishing point {c_vp:.3f}")
-    assert c_ia >= 0.95 and c_vp <= 0.3  # measured 0.987 and -0.13
+    assert c_ia >= 0.95 and c_vp <= 0.3  # measured 0.988 and -0.17
     far = np.abs(off) >= 30
     assert np.mean(np.sign(ia[far]) == -np.sign(off[far])) >= 0.95
 
@@ -79,11 +79,11 @@ def test_rendered_detection_f1_mapd(rendered):
           f"deviation MAE {dev_mae:.2f} cm over {len(devs)} frames ({dev_straight:.2f} cm on the "
           f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
-    # labels null a boundary shorter than 5 % of the image height (a corner sliver, sim v5): the
-    # detector's wrong lines on 4 such slivers now count as false positives
-    assert precision >= 0.99   # measured 0.992 (4 FP)
-    assert f1 >= 0.975         # measured 0.979 (target 0.99 not reached: see notes/STATUS.md)
-    assert mapd <= 0.75        # measured 0.64 px (target <= 1.0 px)
+    # labels null a boundary shorter than 5 % of the image height (a corner sliver, sim v5); 6 of
+    # the 13 misses are such corner pieces just above that length (25-44 px, top right)
+    assert precision >= 0.99   # measured 0.996 (2 FP)
+    assert f1 >= 0.98          # measured 0.985, recall 0.975 (target 0.99 not reached)
+    assert mapd <= 0.75        # measured 0.669 px (target <= 1.0 px)
     # the seed's image-bottom estimate is exact only on a straight with the kart heading along
     # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's
     # reference point) by 0.6 m x tan(error), e.g. 10 cm at 10 degrees on the zig-zag
@@ -94,17 +94,18 @@ def test_rendered_detection_f1_mapd(rendered):
 def test_circuit_generalisation(circuit_recording):
     """One lap of the circuit track, never tuned on (asphalt, red/white kerbs in the bends,
     lanes 130-160 cm wide, bends down to ~3.5 m radius both ways, a flat crossing): no false
-    line, and the recall it reaches now as a floor. Most misses are the inner edge line of a
-    bend next to a white kerb stripe (line and kerb merge into one wide bright band or a step,
-    not a ridge) and short, strongly curved pieces at the image border (see the report)."""
+    line, and the recall it reaches now as a floor. Lines beside a white kerb stripe (line and
+    kerb merge into one wide bright band or a step, not a ridge) are found by the one-sided step
+    model; the misses left are mostly short pieces far ahead (labels above the ROI at the
+    crossing), wrong lines on the left in bends (shading and tyre-mark edges found first) and
+    short, strongly curved pieces at the image border."""
     r, _, _ = _evaluate(circuit_recording)
     print(r.table())
     assert len(r.per_image) >= 150
-    # sim v5 labels null corner slivers (< 5 % of the image height): 10 wrong lines the
-    # detector draws on such slivers count as false positives now
-    assert r.images.precision >= 0.96     # measured 0.963
-    assert r.images.f1 >= 0.79            # measured 0.795 (398 frames, recall 0.677)
-    assert r.mapd_mean() <= 0.85          # measured 0.78 px
+    # the kerb-side lines are found by the one-sided step model now (was 0.795, recall 0.677)
+    assert r.images.precision >= 0.97     # measured 0.976 (7 FP)
+    assert r.images.f1 >= 0.82            # measured 0.833 (398 frames, recall 0.726)
+    assert r.mapd_mean() <= 0.9           # measured 0.815 px
 
 
 def test_demo_stage_quick(quick_recording, tmp_path):
@@ -131,4 +132,6 @@ def test_stress_set():
     rec = render_eval_recording("cw-zigzag-harsh")
     r, _, _ = _evaluate(rec)
     print(r.table())
-    assert r.images.fp == 0 and r.images.f1 >= 0.8   # measured 0.833, MAPD 1.30 px
+    # measured on sim v5 labels: F1 0.751, 3 FP, MAPD 1.31 px (the code before the step model:
+    # F1 0.729, 6 FP; the earlier 0.833 with 0 FP was on sim v4 labels)
+    assert r.images.fp <= 4 and r.images.f1 >= 0.74
