@@ -103,6 +103,10 @@ class DescriptorMatcher:
             # exhaustive L2 as one matrix product (same matches as cv2.BFMatcher, faster here)
             q_a, t_a, d1_a, d2_a, best_q = _l2_two_nearest(query, train, self.mutual)
         else:
+            if self.method == "flann":
+                # FLANN's randomised trees / hash tables draw from OpenCV's (per-thread) RNG:
+                # seeded per call, a run gives the same matches every time
+                cv2.setRNGSeed(0x6B617274)
             knn = self._m.knnMatch(query, train, k=2)
             q, t, d1, d2 = [], [], [], []
             for pair in knn:

@@ -70,7 +70,7 @@ def kitti20():
     return src, list(src)
 
 
-@pytest.mark.parametrize("features,matcher", [("sift", "bf"), ("orb", "klt")])
+@pytest.mark.parametrize("features,matcher", [("sift", "bf"), ("orb", "klt"), ("orb", "flann")])
 def test_threads_do_not_change_the_trajectory(kitti20, features, matcher):
     src, frames = kitti20
     cfg = VOConfig(features=features, matcher=matcher)
