@@ -27,6 +27,7 @@ from lanefollow.geometry import lane_width_ratio
 from lanefollow.lines import (
     Candidates,
     Segment,
+    border_candidates,
     clip_lines,
     fractions_in_half,
     hough_candidates,
@@ -36,6 +37,10 @@ from lanefollow.preprocess import Prepared, Preprocessor
 from lanefollow.ridge import MAX_PROFILES, MarkingFit, fit_marking
 
 MIN_IMAGE_SIDE = 16
+BORDER_LINES = 24  # border-piece search: Hough lines kept ...
+BORDER_FITS = 8    # ... and marking fits tried (distinct lines; flat texture lines come first)
+BORDER_PX = 6.0    # a border piece's end lies this close to the side border (the last profiles
+#                    reaching past the border are incomplete)
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,10 @@ class LaneDetector:
         # pieces of a boundary leaving the view in a bend)
         self.cfg_prior = replace(cfg, ridge_min_support=0.5 * cfg.ridge_min_support,
                                  min_length=0.5 * cfg.min_length)
+        # a short piece at the image border (see _border_piece) is kept only as far as it is
+        # straight within a tighter tolerance: its direction is all it gives
+        self.cfg_border = replace(cfg, straight_tol_px=cfg.border_straight_tol
+                                  * cfg.straight_tol_px)
 
     def detect(self, image: np.ndarray | None, prior: LaneBoundaries | None = None,
                ) -> LaneBoundaries:
@@ -125,6 +134,8 @@ class LaneDetector:
                 # nothing in the narrow bands: the line followed from the previous frame is the
                 # better guess than a line found only with widened thresholds
                 res = self._from_prior(prep, seg, name) or res
+            if res.fit is None:
+                res = self._border_piece(prep, side, name) or res
             results[name] = res
         left, right = results["left"].fit, results["right"].fit
         if left is not None and right is not None:
@@ -219,6 +230,11 @@ class LaneDetector:
                     fit = fit_marking(prep, angle, x_ref, cands.y_ref, cfg, side=side)
                     if fit is not None and not self._plausible(fit.segment, width, height, name):
                         fit = None
+                    if (fit is not None and k + j > 0
+                            and fit.contrast < cfg.widened_paint * prep.paint):
+                        # found only with widened bands and dull: a tyre mark, shadow or
+                        # puddle edge rather than paint
+                        fit = None
                     if fit is not None:
                         found.append((fit, int(near.sum())))
                         continue
@@ -278,8 +294,51 @@ class LaneDetector:
         # be the far piece of a bend, whose tangent misses the vanishing point
         if fit is None or not self._plausible(fit.segment, width, height, name, vp=False):
             return None
+        x1, y1, x2, y2 = fit.segment
+        if math.hypot(x2 - x1, y2 - y1) < self.cfg.prior_min_length * height:
+            # the last sliver of a boundary leaving the view at an image corner spans too few
+            # rows to give a direction (see LaneConfig.prior_min_length)
+            return None
         return SideResult(fit, f"found along the previous frame's line, marking fit on "
                                f"{fit.support} profiles")
+
+    def _border_piece(self, prep: Prepared, side: int, name: str) -> SideResult | None:
+        """A short boundary piece leaving the image at this side's edge (the far part of a bend
+        whose near part is out of view), searched for in the outer ``border_extent`` of the
+        width when the whole-ROI search found nothing. Its end must lie on the side border, it
+        must be at least ``border_min_length`` of the image height long (shorter slivers give
+        no direction) and paint-bright (``step_paint`` of the frame's paint level: shadow,
+        puddle and tyre-mark edges are dull), and it must pass the slope-sign and angle tests
+        (not the vanishing-point one: a bend's far tangent misses it)."""
+        cfg = self.cfg
+        if cfg.border_extent <= 0 or cfg.hough != "standard":
+            return None
+        width, height = prep.image_size
+        cands = border_candidates(prep, cfg, side, cfg.border_extent, cfg.border_votes,
+                                  BORDER_LINES)
+        tried = np.zeros(len(cands), bool)
+        fits = 0
+        for i in range(len(cands)):
+            if fits >= BORDER_FITS:
+                break
+            if tried[i]:
+                continue
+            tried |= self._near(cands, i, width, prep.marks.shape[0])
+            fits += 1
+            fit = fit_marking(prep, float(cands.angle[i]), float(cands.x_ref[i]), cands.y_ref,
+                              self.cfg_border, side=side)
+            if fit is None:
+                continue
+            x1, y1, x2, y2 = fit.segment
+            border = 0.0 if side > 0 else width - 1.0
+            if (abs(x1 - border) > BORDER_PX or math.hypot(x2 - x1, y2 - y1)
+                    < cfg.border_min_length * height
+                    or fit.contrast < cfg.step_paint * prep.paint
+                    or not self._plausible(fit.segment, width, height, name, vp=False)):
+                continue
+            return SideResult(fit, f"short piece at the {name} border, marking fit on "
+                                   f"{fit.support} profiles")
+        return None
 
     def _plausible(self, seg: Segment, width: int, height: int, name: str,
                    vp: bool = True) -> bool:

@@ -88,6 +88,10 @@ class LaneConfig:
     #                                     many more of its lines; one with > 1.5x the support
     #                                     replaces the first (a short tyre mark or sign found
     #                                     first loses to the boundary that outlasts it)
+    widened_paint: float = 0.5          # a line found only with widened bands needs a contrast of
+    #                                     this share of the frame's paint level (tyre marks and
+    #                                     shadow edges are dull; measured: UTrack FP 2 -> 1,
+    #                                     circuit FP 7 -> 3; real-data figures unchanged); 0 = off
     width_tolerance: float = 0.35       # both boundaries: a lane width (+-35 %) apart on the
     #                                     ground (needs the camera geometry; 0 = no check)
 
@@ -123,6 +127,24 @@ class LaneConfig:
     #                                     straights and circular bends; measured on the UTrack:
     #                                     F1 0.979 -> 0.984, FP 5 -> 2)
     min_length: float = 0.08            # fraction of the ROI height
+    prior_min_length: float = 0.05      # > 0: a piece followed from the previous frame shorter
+    #                                     than this fraction of the image height (the last sliver
+    #                                     of a boundary leaving the view at an image corner) is
+    #                                     dropped: too few rows to give a direction. Pairs with
+    #                                     border_extent (0.05 there: 4 of the 5 such pieces on
+    #                                     the rendered sets were labelled null); alone it costs
+    #                                     circuit F1 (0.838 -> 0.834), so 0 = off
+    border_extent: float = 0.2          # > 0: a side with no boundary searches the outer share of
+    #                                     the width for a short piece leaving the image at its
+    #                                     side edge (the far part of a bend: too few Hough votes
+    #                                     to rank among the whole ROI's lines); 0 = off
+    border_votes: float = 0.06          # ... with this Hough vote threshold (fraction of the ROI
+    #                                     height; a 24 px piece gives ~24 votes per edge)
+    border_straight_tol: float = 0.5    # ... trimmed to the part straight within this share of
+    #                                     straight_tol_px, and accepted from this length
+    border_min_length: float = 0.05     # (fraction of the image height: shorter corner slivers
+    #                                     give no direction, the "not measurable" of the labelling
+    #                                     rules) when paint-bright (step_paint of the paint level)
 
     # --- steering (seed Part 2, Eq. 1) --------------------------------------------------------
     steer_method: str = "intercept"     # intercept | vanishing

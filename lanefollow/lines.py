@@ -102,6 +102,35 @@ def hough_candidates(prep: Prepared, cfg: LaneConfig) -> Candidates:
     return Candidates(angle, x_ref, weight / max(float(weight.max(initial=1.0)), 1e-9), y_ref)
 
 
+def border_candidates(prep: Prepared, cfg: LaneConfig, side: int, extent: float, votes: float,
+                      max_lines: int) -> Candidates:
+    """Lines of one side's boundary slope sign (+1 left, -1 right) in the outer ``extent`` of
+    the ROI's width from that side's border, with ``votes`` (fraction of the ROI height) as the
+    vote threshold: short pieces near the border (the far part of a bend leaving the image at
+    its side edge) that rank too low among the whole ROI's lines. Strongest first."""
+    edges = prep.edges
+    s = prep.scale
+    y_ref = prep.y0 + prep.marks.shape[0] - 1.0
+    h_e, w_e = edges.shape
+    cw = max(8, min(w_e, int(round(extent * w_e))))
+    c0 = 0 if side > 0 else w_e - cw
+    lo = math.radians(max(0.0, cfg.angle_max[0] - 1.0))
+    hi = math.radians(min(89.0, cfg.angle_max[1] + 1.0))
+    t0, t1 = (lo, hi) if side > 0 else (math.pi - hi, math.pi - lo)
+    out = cv2.HoughLines(edges[:, c0:c0 + cw], cfg.hough_rho, math.radians(cfg.hough_theta_deg),
+                         max(5, int(round(votes * h_e))), min_theta=t0, max_theta=t1)
+    if out is None or not len(out):
+        return empty_candidates(y_ref)
+    out = out.reshape(-1, 2)[:max_lines].astype(np.float64)
+    rho, theta = out[:, 0], out[:, 1]
+    c = np.cos(theta)
+    keep = np.abs(c) > 0.03
+    rho, theta, c = rho[keep], theta[keep], c[keep]
+    angle = np.where(theta < math.pi / 2, theta, theta - math.pi)
+    x_ref = prep.x0 + c0 / s + (rho / s - (y_ref - prep.y0) * np.sin(theta)) / c
+    return Candidates(angle, x_ref, np.linspace(1.0, 0.5, len(angle)), y_ref)
+
+
 def clip_line(angle: float, x_ref: float, y_ref: float, box: tuple[float, float, float, float],
               ) -> Segment | None:
     """The part of a line inside ``box`` = (x0, y0, x1, y1), bottom point first, or None."""

@@ -80,10 +80,12 @@ def test_rendered_detection_f1_mapd(rendered):
           f"{len(straight)} on straights heading along the lane)")
     assert n >= 500
     # labels null a boundary shorter than 5 % of the image height (a corner sliver, sim v5); 6 of
-    # the 13 misses are such corner pieces just above that length (25-44 px, top right)
-    assert precision >= 0.99   # measured 0.996 (2 FP)
-    assert f1 >= 0.98          # measured 0.985, recall 0.975 (target 0.99 not reached)
-    assert mapd <= 0.75        # measured 0.669 px (target <= 1.0 px)
+    # the 13 misses without the border-piece search were such corner pieces just above that
+    # length (25-44 px, top right). With it (border_extent 0.2): TP 502, FP 3, FN 7 — the FPs
+    # are 2 hooked pieces whose 0.5 px chord is labelled null and 1 painted arrow arm
+    assert precision >= 0.99   # measured 0.994 (0.998 without the border search)
+    assert f1 >= 0.99          # measured 0.9901, recall 0.986 (the target: 0.99)
+    assert mapd <= 0.75        # measured 0.670 px (target <= 1.0 px)
     # the seed's image-bottom estimate is exact only on a straight with the kart heading along
     # the lane: a heading error shifts the lines at the bottom row (0.6 m ahead of the kart's
     # reference point) by 0.6 m x tan(error), e.g. 10 cm at 10 degrees on the zig-zag
@@ -102,10 +104,11 @@ def test_circuit_generalisation(circuit_recording):
     r, _, _ = _evaluate(circuit_recording)
     print(r.table())
     assert len(r.per_image) >= 150
-    # the kerb-side lines are found by the one-sided step model now (was 0.795, recall 0.677)
-    assert r.images.precision >= 0.97     # measured 0.976 (7 FP)
-    assert r.images.f1 >= 0.82            # measured 0.833 (398 frames, recall 0.726)
-    assert r.mapd_mean() <= 0.9           # measured 0.815 px
+    # the kerb-side lines are found by the one-sided step model now (was 0.795, recall 0.677);
+    # dull lines found only with widened bands are dropped (widened_paint: 7 FP -> 3)
+    assert r.images.precision >= 0.985    # measured 0.990 (3 FP; 0.976, 7 FP, before)
+    assert r.images.f1 >= 0.85            # measured 0.859 (border-piece search; 0.838 without)
+    assert r.mapd_mean() <= 0.9           # measured 0.817 px
 
 
 def test_demo_stage_quick(quick_recording, tmp_path):
