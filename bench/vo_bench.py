@@ -135,8 +135,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{naive / ms:.2f} | {e:.3f} |", flush=True)
     print("\nratio = pipeline / bare calls; the pipeline also does the geometry (PnP, "
           "triangulation, sliding-window BA). Pipeline = wall time of run_vo with its "
-          "read-ahead thread (next frame's features extracted while this one is tracked); "
-          "'without read-ahead' is the same run on one thread (identical poses, checked).")
+          "read-ahead threads (descriptor modes: the next two frames' features extracted side "
+          "by side while this one is tracked; KLT: the next grey image); 'without read-ahead' "
+          "is the same run in one thread (identical poses, checked). Frames are in memory "
+          "here, so the read-ahead hides no decoding.")
     return 0
 
 

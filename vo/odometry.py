@@ -15,7 +15,9 @@ prediction and counted in the statistics.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -40,7 +42,7 @@ from vo.pose import (
     solve_pnp,
     triangulate,
 )
-from vo.threads import one_blas_thread, prefetch
+from vo.threads import one_blas_thread, opencv_threads, prefetch
 from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
 from vo.vomap import FrameRecord, Keyframe, MapPoints, Observation
@@ -68,11 +70,8 @@ class MonocularVO:
         self.camera = camera
         self.K = camera.K
         self.klt_mode = cfg.matcher == "klt"
-        self.extractor = FeatureExtractor(cfg.features, cfg.n_features,
-                                          (cfg.grid_rows, cfg.grid_cols),
-                                          cfg.detect_scale_for(camera.width),
-                                          cfg.orb_fast_threshold,
-                                          cfg.orb_levels)
+        self.extractor = self._new_extractor()
+        self._local = threading.local()
         self.matcher = None if self.klt_mode else DescriptorMatcher(
             cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)
         self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px,
@@ -185,9 +184,24 @@ class MonocularVO:
         run ahead of :meth:`process` in another thread (see :func:`run_vo`)."""
         if self.klt_mode:
             return PreparedFrame(None, None, self.klt.prepare(image))
-        feats = self.extractor.extract(image)
+        feats = self._extractor_here().extract(image)
         pyr = self.refiner.prepare(image) if self.refiner is not None else None
         return PreparedFrame(feats, self.camera.undistort_points(feats.xy), pyr)
+
+    def _extractor_here(self) -> FeatureExtractor:
+        """This thread's feature extractor (OpenCV detector objects are not shared between
+        threads; all are configured alike, so the features are the same)."""
+        ex = getattr(self._local, "extractor", None)
+        if ex is None:
+            ex = self._local.extractor = (self.extractor if threading.current_thread()
+                                          is threading.main_thread() else self._new_extractor())
+        return ex
+
+    def _new_extractor(self) -> FeatureExtractor:
+        cfg = self.cfg
+        return FeatureExtractor(cfg.features, cfg.n_features, (cfg.grid_rows, cfg.grid_cols),
+                                cfg.detect_scale_for(self.camera.width), cfg.orb_fast_threshold,
+                                cfg.orb_levels)
 
     def _observe(self, pre: PreparedFrame) -> Observation:
         """This frame's correspondences to the current keyframe (features computed once)."""
@@ -626,11 +640,17 @@ def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = No
         with one_blas_thread():
             return vo.prepare(unpack(fr)[1])
 
-    stream = prefetch(it, work) if read_ahead else ((fr, None) for fr in it)
+    # Descriptor modes extract features of the next two frames at once, each in one OpenCV
+    # thread: SIFT's own parallel loops gain little (one frame: 69 vs 72 ms on 1 vs 2 threads),
+    # two frames side by side nearly double the throughput. KLT's per-frame work is only the
+    # grey image, and LK keeps OpenCV's threads.
+    parallel = read_ahead and not vo.klt_mode
+    stream = (prefetch(it, work, depth=3 if parallel else 1, workers=2 if parallel else 1)
+              if read_ahead else ((fr, None) for fr in it))
     t0 = time.perf_counter()
     # one BLAS thread for the whole run: the threads' own limits then nest without undoing
     # each other (threadpoolctl limits are process-wide)
-    with one_blas_thread():
+    with one_blas_thread(), (opencv_threads(1) if parallel else contextlib.nullcontext()):
         try:
             for k, (fr, pre) in enumerate(stream):
                 if limit is not None and k >= limit:
