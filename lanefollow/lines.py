@@ -74,14 +74,7 @@ def hough_candidates(prep: Prepared, cfg: LaneConfig) -> Candidates:
         if not parts:
             return empty_candidates(y_ref)
         allp = np.vstack(parts)
-        rho, theta, weight, col0 = allp[:, 0], allp[:, 1], allp[:, 2], allp[:, 3]
-        c = np.cos(theta)
-        keep = np.abs(c) > 0.03  # near-horizontal lines are never lane boundaries
-        rho, theta, c, weight, col0 = rho[keep], theta[keep], c[keep], weight[keep], col0[keep]
-        angle = np.where(theta < math.pi / 2, theta, theta - math.pi)
-        # (x - x0 - c0) s cos(t) + (y - y0) s sin(t) = rho  ->  x at y_ref
-        x_ref = prep.x0 + col0 / s + (rho / s - (y_ref - prep.y0) * np.sin(theta)) / c
-        return Candidates(angle, x_ref, weight, y_ref)
+        return _polar_candidates(prep, allp[:, 0], allp[:, 1], allp[:, 3], y_ref, allp[:, 2])
     segs = cv2.HoughLinesP(edges, cfg.hough_rho, theta_step, votes,
                            minLineLength=max(3.0, cfg.hough_min_length * roi_h),
                            maxLineGap=max(1.0, cfg.hough_max_gap * roi_h))
@@ -109,7 +102,6 @@ def border_candidates(prep: Prepared, cfg: LaneConfig, side: int, extent: float,
     vote threshold: short pieces near the border (the far part of a bend leaving the image at
     its side edge) that rank too low among the whole ROI's lines. Strongest first."""
     edges = prep.edges
-    s = prep.scale
     y_ref = prep.y0 + prep.marks.shape[0] - 1.0
     h_e, w_e = edges.shape
     cw = max(8, min(w_e, int(round(extent * w_e))))
@@ -122,13 +114,22 @@ def border_candidates(prep: Prepared, cfg: LaneConfig, side: int, extent: float,
     if out is None or not len(out):
         return empty_candidates(y_ref)
     out = out.reshape(-1, 2)[:max_lines].astype(np.float64)
-    rho, theta = out[:, 0], out[:, 1]
+    return _polar_candidates(prep, out[:, 0], out[:, 1], np.full(len(out), float(c0)), y_ref)
+
+
+def _polar_candidates(prep: Prepared, rho: np.ndarray, theta: np.ndarray, col0: np.ndarray,
+                      y_ref: float, weight: np.ndarray | None = None) -> Candidates:
+    """Candidates from standard-Hough lines (rho, theta) found in edge-image columns starting at
+    ``col0``; ``weight`` None: ranked 1 .. 0.5 in the order given (after filtering)."""
+    s = prep.scale
     c = np.cos(theta)
-    keep = np.abs(c) > 0.03
-    rho, theta, c = rho[keep], theta[keep], c[keep]
+    keep = np.abs(c) > 0.03  # near-horizontal lines are never lane boundaries
+    rho, theta, c, col0 = rho[keep], theta[keep], c[keep], col0[keep]
     angle = np.where(theta < math.pi / 2, theta, theta - math.pi)
-    x_ref = prep.x0 + c0 / s + (rho / s - (y_ref - prep.y0) * np.sin(theta)) / c
-    return Candidates(angle, x_ref, np.linspace(1.0, 0.5, len(angle)), y_ref)
+    # (x - x0 - c0) s cos(t) + (y - y0) s sin(t) = rho  ->  x at y_ref
+    x_ref = prep.x0 + col0 / s + (rho / s - (y_ref - prep.y0) * np.sin(theta)) / c
+    weight = np.linspace(1.0, 0.5, len(angle)) if weight is None else weight[keep]
+    return Candidates(angle, x_ref, weight, y_ref)
 
 
 def clip_line(angle: float, x_ref: float, y_ref: float, box: tuple[float, float, float, float],

@@ -261,7 +261,6 @@ class MonocularVO:
         if pnp.ok:
             T = pnp.T_cw
             good = ~has
-            good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
             n_seen = pnp.n_inliers
         else:
             # too few of the keyframe's map points: the window's points, found by projection
@@ -279,8 +278,8 @@ class MonocularVO:
             err = epipolar_errors_px(T @ inv_T(kf.T_cw), kf.xy[ob.kf_i[u]], ob.p_cur[u],
                                      self.K)
             good[u[err > cfg.klt_epipolar_px]] = False
-            if pnp.ok:
-                good[np.flatnonzero(has)[pnp.inliers]] = True
+        if pnp.ok:
+            good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
         sel = np.flatnonzero(good)
         if pnp.ok and self.matcher is not None and cfg.search_radius_px > 0:
             T, n_seen = self._search_by_projection(T, ob, pids[has][pnp.inliers],
@@ -625,9 +624,9 @@ def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = No
            read_ahead: bool = True) -> VOResult:
     """Run :class:`MonocularVO` over ``frames`` (``vo.sources.Frame`` or (timestamp, image)).
 
-    With ``read_ahead`` the next frame is read and its features extracted in a background
-    thread while this one is tracked (same results, less wall time: the measured speed-up is in
-    ``bench/vo_bench.py``).
+    With ``read_ahead`` the next frames are read and their features extracted in background
+    threads while this one is tracked (same results, less wall time: the measured speed-up is
+    in ``bench/vo_bench.py``).
     """
     vo = MonocularVO(camera, config)
     it = progress(frames) if progress is not None else frames
@@ -641,8 +640,9 @@ def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = No
             return vo.prepare(unpack(fr)[1])
 
     # Descriptor modes extract features of the next two frames at once, each in one OpenCV
-    # thread: SIFT's own parallel loops gain little (one frame: 69 vs 72 ms on 1 vs 2 threads),
-    # two frames side by side nearly double the throughput. KLT's per-frame work is only the
+    # thread: SIFT's own parallel loops gain little (one frame: 69 vs 72 ms on 2 vs 1 threads),
+    # two frames side by side more than double the extraction throughput (72 -> 33 ms/frame);
+    # the whole SIFT+BF run on kitti06: 63 -> 59 ms/frame. KLT's per-frame work is only the
     # grey image, and LK keeps OpenCV's threads.
     parallel = read_ahead and not vo.klt_mode
     stream = (prefetch(it, work, depth=3 if parallel else 1, workers=2 if parallel else 1)
