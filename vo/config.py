@@ -74,6 +74,18 @@ class VOConfig:
     # ---- map, PnP, keyframes ------------------------------------------------------------------
     # After PnP, the window's map points are projected and matched within this radius (0 = off).
     search_radius_px: float = 10.0
+    # That search may also take features matched to the keyframe without a map point: an older
+    # map point whose track broke is then linked (kept, with one more observation) instead of
+    # triangulated again as a duplicate, if it reprojects onto the keyframe's feature as well.
+    # Few are linked (kitti06: 14 points in 51 frames; ~1 extra 3D-2D match per frame), yet the
+    # measured Sim(3) ATE of SIFT+BF improved everywhere: kitti06 start offsets 0-9 median
+    # 0.027 -> 0.020 m, kitti06 with irregular frame drops (10 runs) 0.036 -> 0.027 m, rendered
+    # kart runs 0.23 -> 0.11 %, 1.32 -> 0.76 %, 0.127 -> 0.094 % of the path (ORB: chaotic
+    # either way, 0.05-0.26 m over kitti06 start offsets). With a camera height the
+    # ground-plane scale came out 0.3-1.3 % further off with it (kitti06 SE(3) ATE 0.29-0.51 %
+    # of the path vs 0.06-0.42 % over five offsets, rendered kart 0.53 vs 0.19 %; cause not
+    # found), so ``None`` means: on, except when camera_height is set.
+    fuse_points: bool | None = None
     pnp_threshold_px: float = 2.0
     pnp_iterations: int = 100
     min_pnp_points: int = 20
@@ -133,6 +145,8 @@ class VOConfig:
             bad(f"essential_method must be one of {', '.join(ESSENTIAL_METHODS)}")
         if not 0.5 <= self.ratio <= 0.95:
             bad(f"ratio must be in [0.5, 0.95], got {self.ratio}")
+        if self.fuse_points is not None and not isinstance(self.fuse_points, bool):
+            bad(f"fuse_points must be true or false, got {self.fuse_points!r}")
         if self.n_features < 50:
             bad(f"n_features must be at least 50, got {self.n_features}")
         if self.grid_rows < 1 or self.grid_cols < 1:
@@ -155,6 +169,11 @@ class VOConfig:
     @property
     def binary(self) -> bool:
         return self.features == "orb"
+
+    @property
+    def fuse(self) -> bool:
+        """Whether broken tracks are linked to their older map points (``fuse_points``)."""
+        return self.camera_height is None if self.fuse_points is None else self.fuse_points
 
     def detect_scale_for(self, width: int) -> float:
         """Detection image scale for images ``width`` pixels wide."""

@@ -38,6 +38,7 @@ from vo.pose import (
     make_T,
     refine_pose,
     relative_pose,
+    reprojection_errors,
     rotation_parallax,
     solve_pnp,
     triangulate,
@@ -260,8 +261,9 @@ class MonocularVO:
                         min_inliers=cfg.min_pnp_points)
         if pnp.ok:
             T = pnp.T_cw
+            mapped_ok = np.flatnonzero(has)[pnp.inliers]   # correspondences with a map point
             good = ~has
-            n_seen = pnp.n_inliers
+            n_seen = len(mapped_ok)
         else:
             # too few of the keyframe's map points: the window's points, found by projection
             # from the constant-velocity prediction (descriptor modes)
@@ -279,11 +281,10 @@ class MonocularVO:
                                      self.K)
             good[u[err > cfg.klt_epipolar_px]] = False
         if pnp.ok:
-            good[np.flatnonzero(has)[pnp.inliers]] = True     # PnP inliers + not-yet-mapped
+            good[mapped_ok] = True                          # PnP inliers + not-yet-mapped
         sel = np.flatnonzero(good)
         if pnp.ok and self.matcher is not None and cfg.search_radius_px > 0:
-            T, n_seen = self._search_by_projection(T, ob, pids[has][pnp.inliers],
-                                                   np.flatnonzero(has)[pnp.inliers])
+            T, n_seen = self._search_by_projection(T, ob, pids[mapped_ok], mapped_ok)
         self._remember(frame, T)
         R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
         par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
@@ -320,7 +321,12 @@ class MonocularVO:
         cand = cand[self.map.valid(cand)]
         cand = np.setdiff1d(cand, pids_in)
         free = np.ones(len(ob.feats_u), dtype=bool)
-        free[ob.cur_idx] = False
+        if self.cfg.fuse:
+            # features matched to the keyframe without a map point may be an older point
+            # whose track broke (found here: linked instead of triangulated again)
+            free[ob.cur_idx[self.map.valid(self.kf.pids[ob.kf_i])]] = False
+        else:
+            free[ob.cur_idx] = False
         fidx = np.flatnonzero(free)
         if len(cand) == 0 or len(fidx) == 0 or self.map.desc is None:
             return T, len(pids_in)
@@ -558,6 +564,20 @@ class MonocularVO:
             old = prev.pids[kf_i]
             has = self.map.valid(old)
             pids[cur_idx[has]] = old[has]
+            # found by projection: an older point, if the keyframe does not see it elsewhere
+            # and it reprojects onto the keyframe's feature too
+            linked = ~has & (pids[cur_idx] >= 0) & ~np.isin(pids[cur_idx], prev.pids)
+            if linked.any():
+                j = np.flatnonzero(linked)
+                e, z = reprojection_errors(prev.T_cw, self.map.xyz[pids[cur_idx[j]]],
+                                           prev.xy[kf_i[j]], self.K)
+                bad = j[(e > cfg.pnp_threshold_px) | (z <= 0)]
+                linked[bad] = False
+                pids[cur_idx[bad]] = -1
+            if linked.any():
+                prev.pids[kf_i[linked]] = pids[cur_idx[linked]]
+                has |= linked
+                self.stats.fused_points += int(linked.sum())
             if self.initialised and (~has).any():
                 X, ok = triangulate(prev.T_cw, T, prev.xy[kf_i[~has]], p_cur[~has], self.K,
                                     cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)

@@ -22,6 +22,7 @@ class VOStats:
     # so reading/decoding frames that the read-ahead could not hide is included
     seconds: float = 0.0
     kf_reasons: list = field(default_factory=list)
+    fused_points: int = 0            # broken tracks linked to their older map point (fuse_points)
     ground_keyframes: int = 0        # ground planes found (keyframes + frame pairs; camera_height)
     metric_scale: float = float("nan")  # median metres per map unit from the ground plane
 

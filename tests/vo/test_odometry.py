@@ -40,7 +40,7 @@ def test_kitti_sift_bf_accuracy(kitti_frames, sift_bf):
     assert len(tr) == len(frames) == 51
     np.testing.assert_allclose(tr.timestamps, src.groundtruth.timestamps)
     e = ate(src.groundtruth, tr, "sim3").rmse
-    assert e <= 0.08                        # measured 0.035 m over 59.9 m
+    assert e <= 0.08                        # measured 0.025 m over 59.9 m
     assert len(st.failed) == 0
     assert st.keyframes >= 10 and np.median(st.inliers) >= 60
     assert np.mean(st.matches_after) < np.mean(st.matches_before)
@@ -70,7 +70,7 @@ def _drop_ids(phase: int, n: int = 51) -> list[int]:
 
 def test_irregular_frame_steps_keep_one_scale(kitti_frames, sift_bf):
     """Frames dropped so that the step between used frames varies 3x, at the pattern's five
-    phases (one run is a lottery: single runs scatter 0.02-0.06 m, at the few-cm accuracy of
+    phases (one run is a lottery: single runs scatter 0.02-0.04 m, at the few-cm accuracy of
     KITTI's GPS/INS ground truth)."""
     src_all, _ = kitti_frames
     assert _drop_ids(0)[:9] == [0, 1, 2, 5, 6, 9, 10, 11, 14]
@@ -87,11 +87,23 @@ def test_irregular_frame_steps_keep_one_scale(kitti_frames, sift_bf):
         ratio = est / steps
         assert np.std(ratio / np.median(ratio)) < 0.05
     e_all = ate(src_all.groundtruth, sift_bf.trajectory, "sim3").rmse
-    # measured: phases 0.055 0.023 0.034 0.046 0.038 m (median 0.038) vs all frames 0.028 m
-    # (0.025-0.038 over five start offsets): 1.36x. The target (within 1.25x) is NOT met;
-    # this guards the measured figure (see notes/STATUS.md).
+    # measured: phases 0.030 0.024 0.018 0.027 0.038 m (median 0.027) vs all frames 0.025 m:
+    # 1.07x (before the track fusion, fuse_points: median 0.038 vs 0.028, 1.36x). The
+    # all-frames figure itself is a lottery too: over start offsets 0-9 it is 0.013-0.025 m
+    # (median 0.020), against which the drop runs (10 runs) are 1.33x (notes/STATUS.md).
     assert max(e_drop) <= 0.08
-    assert np.median(e_drop) <= 1.6 * e_all
+    assert np.median(e_drop) <= 1.25 * e_all
+
+
+def test_broken_tracks_are_linked_to_their_old_points(kitti_frames, sift_bf):
+    src, frames = kitti_frames
+    assert VOConfig().fuse and not VOConfig(camera_height=1.65).fuse
+    assert VOConfig(camera_height=1.65, fuse_points=True).fuse
+    assert sift_bf.stats.fused_points > 0                          # measured 14
+    off = run_vo(frames, src.camera, VOConfig(fuse_points=False))
+    assert off.stats.fused_points == 0
+    # measured 0.028 m without (0.025 with); both within the target
+    assert ate(src.groundtruth, off.trajectory, "sim3").rmse <= 0.08
 
 
 def test_kitti_camera_height_gives_metric_scale(kitti_frames):
@@ -175,8 +187,8 @@ def test_kart_30fps_sparse_keyframes(kart30, features, matcher, max_kf):
     gt = src.groundtruth
     assert len(res.trajectory) == len(gt) == 150
     e = ate(gt, res.trajectory, "sim3").rmse
-    assert 100 * e / gt.path_length() <= 0.5       # measured 0.13 % (sift), 0.10 % (klt)
-    assert res.stats.keyframes <= max_kf * len(frames)   # measured 17 / 150, 16 / 150
+    assert 100 * e / gt.path_length() <= 0.5       # measured 0.094 % (sift), 0.10 % (klt)
+    assert res.stats.keyframes <= max_kf * len(frames)   # measured 18 / 150, 16 / 150
     assert len(res.stats.failed) == 0
     assert res.stats.status.count("tracked") >= len(frames) // 2
 
