@@ -77,14 +77,15 @@ class VOConfig:
     # That search may also take features matched to the keyframe without a map point: an older
     # map point whose track broke is then linked (kept, with one more observation) instead of
     # triangulated again as a duplicate, if it reprojects onto the keyframe's feature as well.
-    # Few are linked (kitti06: 14 points in 51 frames; ~1 extra 3D-2D match per frame), yet the
-    # measured Sim(3) ATE of SIFT+BF improved everywhere: kitti06 start offsets 0-9 median
-    # 0.027 -> 0.020 m, kitti06 with irregular frame drops (10 runs) 0.036 -> 0.027 m, rendered
-    # kart runs 0.23 -> 0.11 %, 1.32 -> 0.76 %, 0.127 -> 0.094 % of the path (ORB: chaotic
-    # either way, 0.05-0.26 m over kitti06 start offsets). With a camera height the
-    # ground-plane scale came out 0.3-1.3 % further off with it (kitti06 SE(3) ATE 0.29-0.51 %
-    # of the path vs 0.06-0.42 % over five offsets, rendered kart 0.53 vs 0.19 %; cause not
-    # found), so ``None`` means: on, except when camera_height is set.
+    # Few are linked (kitti06: 14 points in 51 frames; ~1 extra 3D-2D match per frame), so each
+    # single run moves by chance; over many runs the Sim(3) ATE of SIFT+BF improved: kitti06
+    # start offsets 0-9 median 0.027 -> 0.020 m, kitti06 with irregular frame drops (10 runs)
+    # 0.036 -> 0.027 m, rendered kart runs (seeds 5 and 14 at 10/15 frames/s) 0.23 -> 0.11 %
+    # and 1.32 -> 0.76 %, five 30 frames/s runs mean 0.32 -> 0.21 % of the path (3 of 5
+    # better). ORB is chaotic either way (0.05-0.26 m over kitti06 start offsets). With a
+    # camera height the metric result got worse: five 30 frames/s kart runs, SE(3) ATE mean
+    # 0.19 -> 0.30 % of the path (a Gaussian-weighted median of the plane scales instead of
+    # their mean: 0.23 %); so ``None`` means: on, except when camera_height is set.
     fuse_points: bool | None = None
     pnp_threshold_px: float = 2.0
     pnp_iterations: int = 100
