@@ -40,6 +40,7 @@ from vo.pose import (
     relative_pose,
     reprojection_errors,
     rotation_parallax,
+    scaled_motion,
     solve_pnp,
     triangulate,
 )
@@ -86,7 +87,9 @@ class MonocularVO:
         self.initialised = False
         self.records: list[FrameRecord] = []
         self.stats = VOStats()
-        self._last_T: list[tuple[int, np.ndarray]] = []   # (frame, T_cw) of tracked frames
+        # (frame, timestamp, T_cw) of the last tracked frames
+        self._last_T: list[tuple[int, float, np.ndarray]] = []
+        self._ts = float("nan")      # timestamp of the frame being processed
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # before the map exists
         self._init_depth = 10.0      # median depth (map units) given to a new map
         self._lost = 0               # consecutive frames filled by prediction
@@ -237,6 +240,7 @@ class MonocularVO:
     # ---- main step --------------------------------------------------------------------------
     def _process(self, image: np.ndarray, ts: float, pre: PreparedFrame) -> FrameRecord:
         cfg = self.cfg
+        self._ts = ts
         # the correspondences need only the keyframe, not the map: they overlap the bundle
         # adjustment still running from the last keyframe, which is applied before the map is
         # used, so results are exactly those of running the BA in line
@@ -384,22 +388,32 @@ class MonocularVO:
         return float(np.median(z[z > 0])) if (z > 0).any() else self._init_depth
 
     def _predict(self, frame: int) -> np.ndarray:
+        """Constant-velocity pose of ``frame`` from the last two tracked frames: in time when
+        the timestamps increase (so a dropped frame means a longer step), else per frame."""
         if not self._last_T:
             return self.kf.T_cw.copy() if self.kf is not None else np.eye(4)
-        f1, T1 = self._last_T[-1]
+        f1, t1, T1 = self._last_T[-1]
         if len(self._last_T) < 2 or not self.initialised:
             return T1.copy()
-        f0, T0 = self._last_T[-2]
+        f0, t0, T0 = self._last_T[-2]
+        step = T1 @ inv_T(T0)
+        t = self._frame_time(frame)
+        if np.isfinite([t0, t1, t]).all() and t1 > t0 and t >= t1:
+            return scaled_motion(step, min((t - t1) / (t1 - t0), 5.0)) @ T1
         if f1 - f0 != 1:
             return T1.copy()
-        step = T1 @ inv_T(T0)
         T = T1.copy()
         for _ in range(max(1, min(frame - f1, 5))):   # constant velocity, per missed frame
             T = step @ T
         return T
 
+    def _frame_time(self, frame: int) -> float:
+        if frame < len(self.records):
+            return self.records[frame].timestamp
+        return self._ts if frame == len(self.records) else float("nan")
+
     def _remember(self, frame: int, T: np.ndarray) -> None:
-        self._last_T = (self._last_T + [(frame, T.copy())])[-2:]
+        self._last_T = (self._last_T + [(frame, self._frame_time(frame), T.copy())])[-2:]
 
     def _initialise(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
         cfg = self.cfg

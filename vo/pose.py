@@ -38,6 +38,16 @@ def bearings(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
     return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
+def scaled_motion(T: np.ndarray, r: float) -> np.ndarray:
+    """The rigid motion ``T`` (4×4) taken ``r`` times: rotation angle and translation scaled by
+    ``r`` (constant velocity over ``r`` intervals; exact for pure rotations/translations)."""
+    rvec, _ = cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))
+    out = np.eye(4)
+    out[:3, :3] = cv2.Rodrigues(rvec * r)[0]
+    out[:3, 3] = T[:3, 3] * r
+    return out
+
+
 def project(T_cw: np.ndarray, X: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (N×2) and depths (N,) of world points ``X`` seen by camera ``T_cw``."""
     Xc = X @ T_cw[:3, :3].T + T_cw[:3, 3]

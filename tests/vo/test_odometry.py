@@ -87,10 +87,10 @@ def test_irregular_frame_steps_keep_one_scale(kitti_frames, sift_bf):
         ratio = est / steps
         assert np.std(ratio / np.median(ratio)) < 0.05
     e_all = ate(src_all.groundtruth, sift_bf.trajectory, "sim3").rmse
-    # measured: phases 0.030 0.024 0.018 0.027 0.038 m (median 0.027) vs all frames 0.025 m:
+    # measured: phases 0.037 0.024 0.018 0.027 0.038 m (median 0.027) vs all frames 0.025 m:
     # 1.07x (before the track fusion, fuse_points: median 0.038 vs 0.028, 1.36x). The
     # all-frames figure itself is a lottery too: over start offsets 0-9 it is 0.013-0.025 m
-    # (median 0.020), against which the drop runs (10 runs) are 1.33x (notes/STATUS.md).
+    # (median 0.020), against which the drop runs (10 runs) are 1.28x (notes/STATUS.md).
     assert max(e_drop) <= 0.08
     assert np.median(e_drop) <= 1.25 * e_all
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vo.ba import BAProblem, bundle_adjust
 from vo.camera import PinholeCamera
@@ -16,6 +18,7 @@ from vo.pose import (
     project,
     relative_pose,
     rotation_parallax,
+    scaled_motion,
     solve_pnp,
     triangulate,
 )
@@ -153,3 +156,19 @@ def test_ground_height_and_scale_smoothing():
     poses[:, 2, 3] = np.arange(20) * 0.5
     out = apply_frame_scales(Trajectory(np.arange(20.0), poses), sc)
     assert abs(out.path_length() - 2.0 * 9.5) < 0.5
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3),
+       st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3), st.floats(0.0, 5.0))
+def test_scaled_motion_is_constant_velocity(w, t, r):
+    R = cv2.Rodrigues(np.array(w).reshape(3, 1))[0]
+    T = make_T(R, np.array(t))
+    np.testing.assert_allclose(scaled_motion(T, 1.0), T, atol=1e-9)
+    np.testing.assert_allclose(scaled_motion(T, 0.0), np.eye(4), atol=1e-12)
+    # a pure rotation taken twice is the rotation applied twice; translations scale linearly
+    Rot = make_T(R, np.zeros(3))
+    np.testing.assert_allclose(scaled_motion(Rot, 2.0), Rot @ Rot, atol=1e-9)
+    np.testing.assert_allclose(scaled_motion(make_T(np.eye(3), np.array(t)), r)[:3, 3],
+                               r * np.array(t), atol=1e-12)
+    assert abs(np.linalg.det(scaled_motion(T, r)[:3, :3]) - 1.0) < 1e-9

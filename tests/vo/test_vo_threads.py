@@ -135,3 +135,23 @@ def test_epipolar_error_is_zero_for_true_pairs_and_grows_with_displacement(seed,
     err = epipolar_errors_px(T21, p1, p2s, K)
     # the Sampson distance shares the displacement between both images: about shift/2 .. shift
     assert np.all(err > 0.3 * shift) and np.all(err < 1.2 * shift)
+
+
+def test_prediction_follows_the_timestamps():
+    """A dropped frame shows as a longer time step: the constant-velocity prediction moves
+    three steps when three frame intervals passed; without usable timestamps, one per frame."""
+    from vo.camera import PinholeCamera
+    from vo.odometry import MonocularVO
+    from vo.vomap import FrameRecord
+
+    vo = MonocularVO(PinholeCamera(700, 700, 600, 180, 1226, 370))
+    T0, T1 = np.eye(4), np.eye(4)
+    T1[2, 3] = -1.0                                   # world->camera: 1 m forward
+    vo.initialised = True
+    for ts in (0.0, 0.1):
+        vo.records.append(FrameRecord(0, np.eye(4), ts, "tracked"))
+    vo._last_T = [(0, 0.0, T0), (1, 0.1, T1)]
+    vo._ts = 0.4                                      # frames at 0.2 and 0.3 s were dropped
+    np.testing.assert_allclose(vo._predict(2)[2, 3], -4.0)
+    vo._ts = float("nan")
+    np.testing.assert_allclose(vo._predict(2)[2, 3], -2.0)
