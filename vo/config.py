@@ -71,6 +71,10 @@ class VOConfig:
     # Parallax is the rotation-compensated median flow, as an angle so that it means the same
     # at any resolution (1 deg = 12 px on KITTI, 10 px on the 848x480 kart camera).
     init_parallax_deg: float = 1.0    # needed to start the map
+    # ... or this much when the first keyframe is leaving the view (else the map would restart
+    # from the current frame, and the frames so far keep no translation: kitti06 from frame 3
+    # with frames dropped, median parallax 11.8 and 12.3 px against 12.3 needed, ATE 0.87 m)
+    init_parallax_fading_deg: float = 0.5
     # ---- map, PnP, keyframes ------------------------------------------------------------------
     # After PnP, the window's map points are projected and matched within this radius (0 = off).
     search_radius_px: float = 10.0

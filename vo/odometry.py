@@ -96,6 +96,7 @@ class MonocularVO:
         self._map_start = 0          # first keyframe id of the current map (after a restart)
         f = 0.5 * (camera.fx + camera.fy)
         self._init_par_px = cfg.parallax_px(cfg.init_parallax_deg, f)
+        self._init_fading_px = cfg.parallax_px(cfg.init_parallax_fading_deg, f)
         self._kf_par_px = cfg.parallax_px(cfg.kf_parallax_deg, f)
         self._kf_min_par_px = cfg.parallax_px(cfg.kf_min_parallax_deg, f)
         # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
@@ -420,9 +421,18 @@ class MonocularVO:
         kf = self.kf
         nb, na = ob.n_before, ob.n_after
         p_kf = kf.xy[ob.kf_i]
+        n_corr = len(ob.kf_i)
+        fading = (n_corr < 3 * cfg.min_inliers
+                  or (self.klt_mode and n_corr < cfg.klt_min_tracks))
         rel = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
                             cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers,
                             self._init_par_px)
+        if rel.kind == "rotation" and fading and rel.parallax_px >= self._init_fading_px:
+            # the first keyframe is leaving the view with some parallax: start the map with
+            # it (if it triangulates) rather than restart and lose the motion so far
+            rel = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
+                                cfg.essential_threshold_px, cfg.essential_prob,
+                                cfg.min_inliers, self._init_fading_px)
         if rel.kind == "failed":
             return self._filled(ts, nb, na, ob, image)
         if rel.kind == "ok":
@@ -442,6 +452,8 @@ class MonocularVO:
                 ids = self.map.add(Xw, None if kf.desc is None else kf.desc[ob.kf_i[sel]])
                 kf.pids[ob.kf_i[sel]] = ids
                 self.initialised = True
+                if not self._last_T or self._last_T[-1][0] < kf.frame:
+                    self._remember(kf.frame, kf.T_cw)     # a velocity for the prediction
                 self._remember(frame, T)
                 new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(inl), kf)
                 if new is not None:
@@ -451,9 +463,6 @@ class MonocularVO:
         T = make_T(rel.R, np.zeros(3)) @ kf.T_cw
         self._remember(frame, T)
         status = "rotation" if rel.kind == "rotation" else "init"
-        n_corr = len(ob.kf_i)
-        fading = (n_corr < 3 * cfg.min_inliers
-                  or (self.klt_mode and n_corr < cfg.klt_min_tracks))
         if fading:
             # the first keyframe is leaving the view: start again from this frame
             self._pending.clear()

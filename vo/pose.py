@@ -41,9 +41,18 @@ def bearings(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
 def scaled_motion(T: np.ndarray, r: float) -> np.ndarray:
     """The rigid motion ``T`` (4×4) taken ``r`` times: rotation angle and translation scaled by
     ``r`` (constant velocity over ``r`` intervals; exact for pure rotations/translations)."""
-    rvec, _ = cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))
+    R = T[:3, :3]
+    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    if c > 0.0:
+        # angle below 90 deg: the axis from the skew part (exact for tiny angles too, where
+        # cv2.Rodrigues rounds the rotation vector to zero)
+        sv = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        sn = float(np.linalg.norm(sv))
+        rvec = sv * (np.arctan2(sn, c) / sn if sn > 1e-15 else 1.0)
+    else:
+        rvec = cv2.Rodrigues(np.ascontiguousarray(R))[0].ravel()
     out = np.eye(4)
-    out[:3, :3] = cv2.Rodrigues(rvec * r)[0]
+    out[:3, :3] = cv2.Rodrigues(np.ascontiguousarray(rvec * r).reshape(3, 1))[0]
     out[:3, 3] = T[:3, 3] * r
     return out
 

@@ -90,9 +90,27 @@ def test_irregular_frame_steps_keep_one_scale(kitti_frames, sift_bf):
     # measured: phases 0.037 0.024 0.018 0.027 0.038 m (median 0.027) vs all frames 0.025 m:
     # 1.07x (before the track fusion, fuse_points: median 0.038 vs 0.028, 1.36x). The
     # all-frames figure itself is a lottery too: over start offsets 0-9 it is 0.013-0.025 m
-    # (median 0.020), against which the drop runs (10 runs) are 1.28x (notes/STATUS.md).
+    # (median 0.020). Over five phases x starts 0-3 (20 runs) the drop median is 0.027 m
+    # against 0.022 m for all frames from the same starts: 1.19x (notes/STATUS.md).
     assert max(e_drop) <= 0.08
     assert np.median(e_drop) <= 1.25 * e_all
+
+
+def test_start_with_little_parallax_keeps_the_first_frames():
+    """From frame 3 with frames dropped (3, 6, 7, 10, ...) the first keyframe leaves the view
+    before its median parallax reaches the 1 deg needed to start the map (11.8 and 12.3 px of
+    12.3). The map used to restart from frame 7 with frames 3-7 left at one position (ATE
+    0.87 m); now it starts with the parallax there is (init_parallax_fading_deg)."""
+    ids = [i + 3 for i in _drop_ids(2, 48)]
+    assert ids[:4] == [3, 6, 7, 10]
+    src = _kitti(indices=ids)
+    res = run_vo(list(src), src.camera, VOConfig())
+    gt = src.groundtruth
+    est = np.linalg.norm(np.diff(res.trajectory.positions, axis=0), axis=1)
+    steps = np.linalg.norm(np.diff(gt.positions, axis=0), axis=1)
+    ratio = est / steps
+    assert ratio[:3].min() > 0.5 * np.median(ratio)     # no frozen start
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.08  # measured 0.020 m
 
 
 def test_broken_tracks_are_linked_to_their_old_points(kitti_frames, sift_bf):
