@@ -49,7 +49,8 @@ def test_kitti_sift_bf_accuracy(kitti_frames, sift_bf):
 def test_kitti_orb_bf_accuracy(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="bf"))
-    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.15   # measured 0.106 m
+    # measured 0.094 m (ORB is chaotic here: 0.05-0.26 m over start offsets 0-4)
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.15
 
 
 def test_kitti_orb_klt_accuracy(kitti_frames):
