@@ -150,6 +150,8 @@ class VOConfig:
             bad(f"essential_method must be one of {', '.join(ESSENTIAL_METHODS)}")
         if not 0.5 <= self.ratio <= 0.95:
             bad(f"ratio must be in [0.5, 0.95], got {self.ratio}")
+        if not 0 < self.init_parallax_fading_deg <= self.init_parallax_deg:
+            bad("init_parallax_fading_deg must be positive and at most init_parallax_deg")
         if self.fuse_points is not None and not isinstance(self.fuse_points, bool):
             bad(f"fuse_points must be true or false, got {self.fuse_points!r}")
         if self.n_features < 50:

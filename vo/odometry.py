@@ -430,9 +430,11 @@ class MonocularVO:
         if rel.kind == "rotation" and fading and rel.parallax_px >= self._init_fading_px:
             # the first keyframe is leaving the view with some parallax: start the map with
             # it (if it triangulates) rather than restart and lose the motion so far
-            rel = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
-                                cfg.essential_threshold_px, cfg.essential_prob,
-                                cfg.min_inliers, self._init_fading_px)
+            retry = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
+                                  cfg.essential_threshold_px, cfg.essential_prob,
+                                  cfg.min_inliers, self._init_fading_px)
+            if retry.kind == "ok":
+                rel = retry
         if rel.kind == "failed":
             return self._filled(ts, nb, na, ob, image)
         if rel.kind == "ok":
