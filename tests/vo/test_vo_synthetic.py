@@ -44,7 +44,7 @@ def test_sift_bf_keeps_its_scale_when_the_map_runs_thin() -> None:
     """Clockwise UTrack at 15 frames/s: SIFT finds few map points here (PnP fails on ~10 % of
     the frames). Before the motion-model fallback and the rotation-case fix the scale collapsed
     18x in one frame (a rotation-only E-matrix gave a zero step, and the constant-velocity model
-    took it): ATE 13.4 % of the path. Measured now 0.76 % (1.32 % before the track fusion)."""
+    took it): ATE 13.4 % of the path. Measured now 0.51 % (1.32 % before the track fusion)."""
     from vo.demo import cache_dir
     from vo.sim.record import render_recording
 
