@@ -44,3 +44,21 @@ def progress(it: Iterable[T], total: int | None = None, desc: str = "", unit: st
     # disable=None: no bar when stderr is not a terminal (logs and CI stay readable)
     yield from tqdm(it, total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=False,
                     disable=None, mininterval=0.5)
+
+
+def parse_frames(text: str) -> slice:
+    """``--frames START:STOP[:STEP]`` (a Python slice of frame positions, e.g. ``0:254``,
+    ``254:``, ``-100:``) as a ``slice``; a one-line :class:`vo.errors.VOError` otherwise."""
+    from vo.errors import VOError
+
+    parts = str(text).strip().split(":")
+    if len(parts) not in (2, 3):
+        raise VOError(f"--frames wants START:STOP (a Python slice such as 0:254 or 254:), "
+                      f"got {text!r}")
+    try:
+        vals = [int(p) if p.strip() else None for p in parts]
+    except ValueError:
+        raise VOError(f"--frames wants whole numbers as START:STOP, got {text!r}") from None
+    if len(vals) == 3 and vals[2] is not None and vals[2] <= 0:
+        raise VOError(f"--frames step must be positive, got {text!r}")
+    return slice(*vals)

@@ -47,7 +47,7 @@ from vo.pose import (
 from vo.threads import one_blas_thread, opencv_threads, prefetch
 from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
-from vo.vomap import FrameRecord, Keyframe, MapPoints, Observation
+from vo.vomap import FrameRecord, Keyframe, MapPoints, MapSnapshot, Observation, snapshot
 from vo.vostats import VOResult, VOStats
 
 __all__ = ["MonocularVO", "PreparedFrame", "VOResult", "VOStats", "run_vo"]
@@ -150,6 +150,13 @@ class MonocularVO:
             traj = metric_trajectory(traj, list(self.kfs.values()), self.map, self.camera,
                                      self.cfg, self.stats, self._ground_pairs)
         return traj
+
+    def snapshot(self) -> MapSnapshot:
+        """The keyframes, map points and per-frame attachments as frozen data (for retrieval
+        and mapping); call after :meth:`trajectory` so the metric scale, if any, is known."""
+        self.finish_ba()
+        scale = self.stats.metric_scale if self.cfg.camera_height is not None else 1.0
+        return snapshot(self.kfs, self.map, self.records, self.camera.undistorted(), scale)
 
     def _track_road(self, image: np.ndarray, pre: PreparedFrame, rec: FrameRecord) -> None:
         """Road corners of the previous frame tracked into this one (for the camera-height
@@ -709,4 +716,5 @@ def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = No
                 close()
     # wall time of the whole run: the read-ahead's work is included, whichever thread did it
     vo.stats.seconds = time.perf_counter() - t0
-    return VOResult(vo.trajectory(), vo.stats)
+    traj = vo.trajectory()
+    return VOResult(traj, vo.stats, vo.snapshot())

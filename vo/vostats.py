@@ -46,3 +46,5 @@ class VOStats:
 class VOResult:
     trajectory: Trajectory
     stats: VOStats
+    # the keyframes, map points and frame attachments as frozen data (vo.vomap.MapSnapshot)
+    map: object | None = None

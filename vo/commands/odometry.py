@@ -4,20 +4,27 @@ Writes one pose per input frame (TUM or KITTI format, atomically), prints the ru
 (frames, keyframes, inliers, matches before/after the ratio test, failures, ms/frame) and, when
 the source has ground truth, the Sim(3)-aligned ATE. Settings: defaults of ``VOConfig``, then
 ``--config FILE`` (TOML), then the options given here.
+
+Packages above ``vo`` add options through the ``kartvo.odometry_extensions`` entry points
+(:class:`OdometryExtension`: ``--map`` from ``retrieval``, ``--loop-closure`` from ``mapping``), so
+this command never imports them.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import logging
 from collections.abc import Iterator
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from vo.cliutil import apply_common, make_parser, progress
+from vo.cliutil import apply_common, make_parser, parse_frames, progress
 from vo.errors import VOError
 from vo.trajectory import Trajectory
 
@@ -26,6 +33,47 @@ if TYPE_CHECKING:
     from vo.sources import Frame, FrameSource
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class OdometryRun:
+    """One ``kartvo odometry`` run as the extensions see it."""
+
+    args: argparse.Namespace
+    source: Any                      # the FrameSource
+    config: Any                      # the VOConfig the VO ran with
+    result: Any                      # vo.vostats.VOResult (trajectory, stats, map snapshot)
+    trajectory: Trajectory           # what gets written (an extension may replace it)
+    frame_ids: np.ndarray            # source frame index of each trajectory row
+    report: tuple[str, ...] = ()     # lines printed after the run
+    artifacts: dict[str, str] = field(default_factory=dict)   # name -> file written
+
+
+class OdometryExtension(Protocol):
+    """Options a higher package adds to ``kartvo odometry`` (entry-point group
+    ``kartvo.odometry_extensions``; instantiated without arguments)."""
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None: ...
+
+    def wants(self, args: argparse.Namespace) -> bool: ...
+
+    def check(self, args: argparse.Namespace) -> None: ...
+
+    def configure(self, args: argparse.Namespace, cfg: VOConfig) -> VOConfig: ...
+
+    def apply(self, run: OdometryRun) -> OdometryRun: ...
+
+
+def load_extensions() -> list[OdometryExtension]:
+    """The installed extensions in name order; one that cannot load is skipped with a warning
+    (the plain VO keeps working)."""
+    out = []
+    for ep in sorted(entry_points(group="kartvo.odometry_extensions"), key=lambda e: e.name):
+        try:
+            out.append(ep.load()())
+        except Exception as e:  # noqa: BLE001 - a broken plug-in must not break the VO
+            log.debug("odometry extension %s unavailable: %s", ep.name, e)
+    return out
 
 
 def add_vo_options(p: argparse.ArgumentParser) -> None:
@@ -38,6 +86,9 @@ def add_vo_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calib", help="calibration file overriding the source's own")
     p.add_argument("--config", help="TOML file with VO settings (keys of vo.config.VOConfig)")
     p.add_argument("--max-frames", type=int, help="use at most N frames")
+    p.add_argument("--frames", type=parse_frames, metavar="START:STOP",
+                   help="use only these frames (a Python slice of frame positions, e.g. 0:254; "
+                        "outputs keep the source's frame indices)")
     p.add_argument("--camera-height", type=float,
                    help="camera height above the ground in metres: metric, drift-free scale "
                         "(KITTI 1.65, the kart 0.19)")
@@ -64,6 +115,8 @@ def open_from_args(args: argparse.Namespace) -> FrameSource:
             raise VOError(f"--camera selects a camera of a kart recording; {args.source} is a "
                           f"{kind} source", args.source)
         kw["cam"] = args.camera
+    if getattr(args, "frames", None) is not None:
+        kw["frames"] = args.frames
     return open_source(args.source, kind, camera=args.calib, **kw)
 
 
@@ -85,13 +138,21 @@ def main(argv: list[str]) -> int:
     p.add_argument("--matcher", choices=("bf", "flann", "klt"))
     p.add_argument("--ratio", type=float, help="Lowe ratio (default 0.7, range 0.5-0.95)")
     p.add_argument("--plot", help="write a top-view plot of the trajectory here (PNG)")
+    extensions = load_extensions()
+    for ext in extensions:
+        ext.add_arguments(p)
     args = p.parse_args(argv)
     apply_common(args)
+    active = [ext for ext in extensions if ext.wants(args)]
+    for ext in active:
+        ext.check(args)
 
     from vo.odometry import run_vo
     from vo.odometry_report import plot_trajectories, score
 
     cfg = load_config(args, features=args.features, matcher=args.matcher, ratio=args.ratio)
+    for ext in active:
+        cfg = ext.configure(args, cfg)
     src = open_from_args(args)
     frames, n = frames_of(src, cfg.max_frames)
     res = run_vo(frames, src.camera, cfg,
@@ -100,6 +161,11 @@ def main(argv: list[str]) -> int:
     if len(tr) == 0:
         raise VOError("the source gave no frames", args.source)
     tr, n_filled = fill_unreadable_frames(tr, getattr(src, "requested_timestamps", None))
+    run = OdometryRun(args=args, source=src, config=cfg, result=res, trajectory=tr,
+                      frame_ids=_frame_ids(src, len(tr)))
+    for ext in active:
+        run = ext.apply(run)
+    tr = run.trajectory
     tr.save(args.out, args.format)
     inl = st.inliers[1:] or [0]
     print(f"kartvo odometry: {st.frames} frames, {st.keyframes} keyframes, "
@@ -123,6 +189,10 @@ def main(argv: list[str]) -> int:
         extra = f", SE(3) {sc.ate_se3:.3f} m" if cfg.camera_height is not None else ""
         print(f"  ATE (Sim(3)-aligned) {sc.ate_sim3:.3f} m over {sc.gt.path_length():.1f} m "
               f"of ground truth ({sc.n} frames){extra}; RPE {sc.rpe_rot_deg:.3f} deg/frame")
+    for line in run.report:
+        print(f"  {line}")
+    for name, path in run.artifacts.items():
+        print(f"  {name}: {path}")
     if args.plot:
         if sc is not None:
             plot_trajectories(args.plot, sc.gt, {f"{cfg.features}+{cfg.matcher}": sc.est_aligned},
@@ -132,6 +202,22 @@ def main(argv: list[str]) -> int:
                               f"{Path(args.source).name} (no ground truth, arbitrary scale)")
         print(f"  plot: {args.plot}")
     return 0
+
+
+def _frame_ids(src: Any, n: int) -> np.ndarray:
+    """Source frame index of each of the ``n`` trajectory rows (positions when the source does
+    not say)."""
+    ids = getattr(src, "frame_indices", None)
+    if ids is not None and len(ids) == n:
+        return np.asarray(ids, dtype=np.int64)
+    return np.arange(n, dtype=np.int64)
+
+
+def replace_trajectory(run: OdometryRun, trajectory: Trajectory, *lines: str,
+                       **artifacts: str) -> OdometryRun:
+    """``run`` with a new trajectory to write, report lines and files added (for extensions)."""
+    return dataclasses.replace(run, trajectory=trajectory, report=run.report + tuple(lines),
+                               artifacts={**run.artifacts, **artifacts})
 
 
 def _ranges(ids: list[int]) -> str:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
+import numpy as np
+
 from vo.camera import PinholeCamera
 from vo.errors import VOError
 from vo.sources.base import Frame, FrameSource
@@ -79,13 +81,36 @@ def open_source(path: str | Path, source_type: str | None = None,
     file (see :func:`vo.camera.load_camera`), or ``"nominal:<horizontal FOV deg>"``. Common
     options of the image-file readers: ``max_frames``, ``stride``, ``indices``, ``grey``
     (see ``datasets/README.md``).
+
+    ``frames``: a ``slice`` of frame positions to keep (``kartvo ... --frames START:STOP``);
+    each frame keeps its index in the whole source.
     """
     name = source_type or detect_source_type(path)
     if name in _CAMERA_OBJECT_ONLY and isinstance(camera, str | Path):
         from vo.camera import load_camera
 
         camera = load_camera(camera)  # these readers take a PinholeCamera, not a file
-    return _module(name).open(path if name == "synthetic" else Path(path), camera=camera, **kwargs)
+    frames = kwargs.pop("frames", None)
+    where = path if name == "synthetic" else Path(path)
+    src = _module(name).open(where, camera=camera, **kwargs)
+    if frames is None:
+        return src
+    if kwargs.get("indices") is not None or kwargs.get("max_frames") is not None:
+        raise VOError("give either a frame range or indices/max_frames, not both", path)
+    keep = np.arange(len(src))[frames]
+    if len(keep) == 0:
+        raise VOError(f"the frame range {_slice_text(frames)} selects no frame of its "
+                      f"{len(src)}", path)
+    if name in ("synthetic",):
+        raise VOError("a frame range needs a recorded source (not the synthetic generator)",
+                      path)
+    return _module(name).open(where, camera=camera, indices=keep, **kwargs)
+
+
+def _slice_text(s: slice) -> str:
+    a = "" if s.start is None else str(s.start)
+    b = "" if s.stop is None else str(s.stop)
+    return f"{a}:{b}" + ("" if s.step in (None, 1) else f":{s.step}")
 
 
 __all__ = ["Frame", "FrameSource", "SOURCE_TYPES", "detect_source_type", "open_source"]

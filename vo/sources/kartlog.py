@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +83,7 @@ class KartLog:
     """One camera of a kart recording as a frame source."""
 
     def __init__(self, path: Path, cam: str = "centre", camera: PinholeCamera | None = None,
-                 ) -> None:
+                 indices: Sequence[int] | None = None) -> None:
         self.path = Path(path)
         if not self.path.is_dir():
             raise VOError("no such recording folder", self.path)
@@ -112,6 +112,13 @@ class KartLog:
                 self._files.append((int(f.stem), f))
             except ValueError:
                 log.warning("skipping %s: file name is not a frame number", f)
+        if indices is not None:                     # positions 0..n-1 to keep, in this order
+            sel = [int(k) for k in indices]
+            bad = [k for k in sel if not 0 <= k < len(self._files)]
+            if bad:
+                raise VOError(f"frame position {bad[0]} out of range (0-{len(self._files) - 1})",
+                              self.path)
+            self._files = [self._files[k] for k in sel]
         self.camera = camera or _load_camera(self.path / cam / "intrinsics.json")
         self.controls: dict[str, np.ndarray] | None = None
         self._ctrl_all: dict[str, np.ndarray] | None = None
@@ -220,7 +227,7 @@ class KartLog:
 
 
 def open(path: str | Path, camera: PinholeCamera | None = None, cam: str = "centre",
-         **kw) -> KartLog:  # noqa: A001 - the reader protocol's name
+         indices: Sequence[int] | None = None, **kw) -> KartLog:  # noqa: A001 - reader protocol
     if kw:
         log.debug("kartlog: ignoring options %s", ", ".join(kw))
-    return KartLog(Path(path), cam=cam, camera=camera)
+    return KartLog(Path(path), cam=cam, camera=camera, indices=indices)
