@@ -122,5 +122,21 @@ def test_lateral_truth_and_profiles():
     assert 25 < np.abs(zl["lateral_offset_cm"]).max() <= 30.5
     # heading error follows the zigzag's slope: d(offset)/ds = 0.3 * 2pi/8 -> ~13 deg peak
     assert 8 < np.abs(zl["heading_error_deg"]).max() < 16
-    # steering right (positive) when the heading error says the kart points left of the lane
-    assert np.corrcoef(z.drive.steer[5:-5], -zl["heading_error_deg"][5:-5])[0, 1] < 0.5
+    # The logged steer is what the driven path demands (drive.py: kinematic bicycle, steer =
+    # -atan(wheelbase * path curvature) / 25 deg, positive = right) plus a little human jitter:
+    # check it against the curvature of the ground-truth path itself. Measured (zigzag, both
+    # directions): correlation 0.999, mean |steer - ideal| 0.0058-0.0059 (the jitter); edge
+    # profile 0.948-0.962 / 0.0094-0.0105; centred 0.994 / 0.0054.
+    drv = z.drive
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(drv.xy, axis=0), axis=1))])
+    kappa = np.gradient(np.unwrap(drv.yaw)) / np.gradient(s)      # > 0 = turning left
+    ideal = -np.degrees(np.arctan(0.5 * kappa)) / 25.0
+    sl = slice(5, -5)
+    assert np.corrcoef(drv.steer[sl], ideal[sl])[0, 1] > 0.99
+    assert np.mean(np.abs(drv.steer[sl] - ideal[sl])) < 0.015
+    # On the sinusoidal zigzag (a straight stretch) the path curvature is -d2(offset)/ds2, so the
+    # steer is in antiphase with the offset (steer left while the kart is right of centre,
+    # measured -0.946 / -0.941 ccw / cw) and in quadrature with the heading error (-0.004 /
+    # 0.023): a driver following this path does not steer against its heading error.
+    assert np.corrcoef(drv.steer[sl], zl["lateral_offset_cm"][sl])[0, 1] < -0.9
+    assert abs(np.corrcoef(drv.steer[sl], zl["heading_error_deg"][sl])[0, 1]) < 0.1
