@@ -23,6 +23,12 @@ _SUMMARIES = {
     "sim": "render synthetic kart recordings with ground truth",
     "demo": "the main job: render a short recording and run every capability on it",
     "lane": "lane-boundary detection, evaluation and steering",
+    "config": "print the effective settings of every package (--config, --set, --preset)",
+    "map": "build a geo-tagged image map (VLAD + index) and query it",
+    "optimise": "optimise a stored pose graph (g2o) with robust loop handling",
+    "view": "show or render trajectories and landmarks (Open3D, or a PNG)",
+    "drive": "the production controller: drive the kart over CAN, or in closed-loop simulation",
+    "can": "CAN tools: decode and print bus traffic with the kart's DBC",
 }
 
 
