@@ -79,7 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     if name not in cmds:
         print(f"kartvo: error: unknown command {name!r}\n\n{_usage(cmds)}", file=sys.stderr)
         return 2
-    fn = cmds[name].load()
+    try:
+        fn = cmds[name].load()
+    except ImportError as e:      # a package or optional dependency missing from the install
+        print(f"kartvo: error: the {name!r} command cannot load ({e}); reinstall with "
+              "./setup.sh", file=sys.stderr)
+        return 2
     return run_guarded(fn, rest)
 
 
