@@ -36,7 +36,8 @@ class LaneConfig:
     max_wheel_angle_deg: float = 25.0   # wheel angle at |steer| = 1
 
     # --- pre-processing (seed Part 2: grey, CLAHE, Gaussian blur, dilation, Canny) -------------
-    channel: str = "white"              # grey | white | red_minus_blue | white_yellow
+    channel: str = "white"              # grey | white | red_minus_blue | white_yellow | dark |
+    #                                     yellow | blue | green (lanefollow.preprocess.to_channel)
     clahe_clip: float = 1.0
     clahe_tile: int = 8
     blur_ksize: int = 5
@@ -53,6 +54,12 @@ class LaneConfig:
     roi_bottom: float = 1.0
     exclude: tuple[Rect, ...] = ()      # rectangles masked out (car body, bonnet)
     process_scale: float = 1.0          # Hough on a downscaled ROI (refinement stays full size)
+    specular: bool = False              # drop specular highlights (reflected ceiling lights) from
+    #                                     the marking channel: compact, saturated blobs, not a
+    #                                     continuous band (lanefollow.preprocess.drop_speculars)
+    auto: bool = False                  # adapt to the recording (lanefollow.adaptive): the base
+    #                                     settings from the camera, the marking channel and
+    #                                     polarity from sample frames; preset "auto"
 
     # --- line extraction --------------------------------------------------------------------
     hough: str = "standard"             # standard (cv2.HoughLines) | probabilistic (HoughLinesP)
@@ -183,7 +190,8 @@ class LaneConfig:
     check_size: bool = True             # the live pipeline refuses centre frames not WxH
 
     def __post_init__(self) -> None:
-        channels = ("grey", "white", "red_minus_blue", "white_yellow")
+        channels = ("grey", "white", "red_minus_blue", "white_yellow", "dark", "yellow", "blue",
+                    "green")
         choices = {"channel": channels, "side_channel": channels,
                    "hough": ("standard", "probabilistic"),
                    "steer_method": ("intercept", "vanishing"),
@@ -203,6 +211,65 @@ class LaneConfig:
             raise LaneError("width, height and camera_height_cm must be positive")
         if self.s_max_deg <= 0 or self.refine_steps < 1:
             raise LaneError("s_max_deg must be positive and refine_steps >= 1")
+        self._check_ranges()
+
+    def _check_ranges(self) -> None:
+        """Types (``vo.settings.check_fields``: refine_steps = 2.9 is an error, never 2) and
+        the ranges OpenCV and the geometry need; a :class:`LaneError` naming the setting."""
+        from vo.settings import check_fields
+
+        check_fields(self, LaneError)
+
+        def bad(msg: str) -> None:
+            raise LaneError(msg)
+
+        for lo_name, hi_name, lo, hi in (("canny_low", "canny_high", self.canny_low,
+                                          self.canny_high),
+                                         ("side_canny[0]", "side_canny[1]", *self.side_canny)):
+            if lo < 0:
+                bad(f"{lo_name} must be >= 0, got {lo}")
+            if not lo < hi:
+                bad(f"{lo_name} ({lo}) must be below {hi_name} ({hi})")
+        at_least = {"blur_ksize": 0, "dilate_ksize": 0, "side_blur_ksize": 0, "clahe_tile": 1,
+                    "hough_max_lines": 1, "max_fits": 1, "rival_fits": 0, "ridge_smooth": 0,
+                    "kalman_bridge": 0, "hold_frames": 0}
+        for name, lo in at_least.items():
+            if getattr(self, name) < lo:
+                bad(f"{name} must be at least {lo}, got {getattr(self, name)}")
+        positive = ("lane_width_cm", "wheelbase_cm", "hough_rho", "hough_theta_deg",
+                    "hough_votes", "process_scale", "side_hough_votes", "ridge_halfwidth",
+                    "ridge_min_support", "ridge_max_width", "ridge_max_rms", "min_length",
+                    "kalman_process", "kalman_measure")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                bad(f"{name} must be positive, got {getattr(self, name)}")
+        non_negative = ("clahe_clip", "side_clahe_clip", "normalize_pct", "tophat", "side_tophat",
+                        "ridge_per_row", "ridge_min_contrast", "marking_width_cm",
+                        "prior_min_length", "border_extent", "border_votes",
+                        "border_min_length", "width_tolerance", "widened_paint", "angle_sum_deg",
+                        "steer_gain", "offtrack_gain", "turn_threshold", "straight_tol_px")
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                bad(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.hfov_deg < 179:
+            bad(f"hfov_deg must be in (0, 179), got {self.hfov_deg}")
+        if not 0 < self.max_wheel_angle_deg < 90:
+            bad(f"max_wheel_angle_deg must be in (0, 90), got {self.max_wheel_angle_deg}")
+        if self.normalize_pct > 100:
+            bad(f"normalize_pct must be a percentile in [0, 100], got {self.normalize_pct}")
+        for name in ("throttle_straight", "throttle_turn"):
+            if not 0 <= getattr(self, name) <= 1:
+                bad(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("angle_narrow", "angle_max", "intercept_narrow", "intercept_max", "vp_band"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                bad(f"{name} must be [low, high] with low < high, got [{lo}, {hi}]")
+        for name in ("ros_left", "ros_right", *(() if not self.exclude else ("exclude",))):
+            rects = self.exclude if name == "exclude" else (getattr(self, name),)
+            for x0, y0, x1, y1 in rects:
+                if not (x0 < x1 and y0 < y1):
+                    bad(f"{name} must be rectangles [x0, y0, x1, y1] with x0 < x1 and y0 < y1, "
+                        f"got {[x0, y0, x1, y1]}")
 
     # --- derived geometry ----------------------------------------------------------------------
     def intrinsics(self) -> tuple[float, float, float, float]:
@@ -218,17 +285,10 @@ _FIELDS = {f.name: f for f in fields(LaneConfig)}
 
 
 def _coerce(name: str, value: Any, default: Any) -> Any:
-    if isinstance(default, tuple):
-        if name == "exclude":
-            return tuple(tuple(float(v) for v in r) for r in value)
-        return tuple(float(v) for v in value)
-    if isinstance(default, bool):
-        return bool(value)
-    if isinstance(default, int) and not isinstance(default, bool):
-        return int(value)
-    if isinstance(default, float):
-        return float(value)
-    return str(value)
+    # the field's type from its annotation (vo.settings): "False" is false, 2.9 is no int
+    from vo.settings import coerce_field
+
+    return coerce_field(LaneConfig, name, value)
 
 
 def _flatten(d: dict[str, Any], path: Path | None) -> dict[str, Any]:

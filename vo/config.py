@@ -1,14 +1,14 @@
 """``VOConfig``: every setting of the monocular VO pipeline, with defaults and their sources.
 
-Load one from TOML (:meth:`VOConfig.from_toml`, values at the top level or under ``[vo]``) and
-override single values (:meth:`VOConfig.replace`, e.g. from command-line options). Unknown keys
-and out-of-range values raise :class:`vo.errors.VOError` naming the file.
+Commands read it through :mod:`vo.settings` (section ``[vo]`` of ``--config FILE.toml``,
+``--set vo.key=value``); :meth:`VOConfig.from_toml` reads one file the same way and
+:meth:`VOConfig.replace` overrides single values. Wrong types, unknown keys and out-of-range
+values raise :class:`vo.errors.VOError` naming the setting (and the file).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -139,6 +139,12 @@ class VOConfig:
         self.validate()
 
     def validate(self, path: str | Path | None = None) -> None:
+        """Types (``vo.settings.check_fields``) and ranges; a :class:`VOError` naming the
+        setting (and ``path``) otherwise."""
+        from vo.settings import check_fields
+
+        check_fields(self, VOError, path)
+
         def bad(msg: str) -> None:
             raise VOError(msg, path)
 
@@ -147,13 +153,12 @@ class VOConfig:
         if self.matcher not in MATCHER_TYPES:
             bad(f"matcher must be one of {', '.join(MATCHER_TYPES)}, got {self.matcher!r}")
         if self.essential_method not in ESSENTIAL_METHODS:
-            bad(f"essential_method must be one of {', '.join(ESSENTIAL_METHODS)}")
+            bad(f"essential_method must be one of {', '.join(ESSENTIAL_METHODS)}, got "
+                f"{self.essential_method!r}")
         if not 0.5 <= self.ratio <= 0.95:
             bad(f"ratio must be in [0.5, 0.95], got {self.ratio}")
         if not 0 < self.init_parallax_fading_deg <= self.init_parallax_deg:
             bad("init_parallax_fading_deg must be positive and at most init_parallax_deg")
-        if self.fuse_points is not None and not isinstance(self.fuse_points, bool):
-            bad(f"fuse_points must be true or false, got {self.fuse_points!r}")
         if self.n_features < 50:
             bad(f"n_features must be at least 50, got {self.n_features}")
         if self.grid_rows < 1 or self.grid_cols < 1:
@@ -165,7 +170,42 @@ class VOConfig:
         if self.max_frames is not None and self.max_frames < 1:
             bad(f"max_frames must be at least 1, got {self.max_frames}")
         if self.ba_window < 0 or self.ba_window == 1 or self.ba_window == 2:
-            bad("ba_window must be 0 (off) or at least 3 keyframes")
+            bad(f"ba_window must be 0 (off) or at least 3 keyframes, got {self.ba_window}")
+        # OpenCV's window-based calls (LK, cornerSubPix-like refinement) need odd windows >= 3
+        for name in ("klt_window", "refine_window"):
+            v = getattr(self, name)
+            if v < 3 or v % 2 == 0:
+                bad(f"{name} must be an odd number of pixels >= 3, got {v}")
+        if not 0 <= self.klt_levels <= 8:
+            bad(f"klt_levels must be in 0..8 pyramid levels, got {self.klt_levels}")
+        at_least = {"klt_max_iter": 1, "klt_features": 50, "klt_min_tracks": 0,
+                    "orb_levels": 1, "orb_fast_threshold": 1, "min_inliers": 5,
+                    "min_pnp_points": 4, "pnp_iterations": 1, "kf_min_points": 0,
+                    "kf_max_gap": 1, "kf_critical_points": 0, "ba_iterations": 1, "ba_every": 1,
+                    "ground_min_points": 3, "max_lost": 0}
+        for name, lo in at_least.items():
+            if getattr(self, name) < lo:
+                bad(f"{name} must be at least {lo}, got {getattr(self, name)}")
+        if self.klt_min_tracks > self.klt_features:
+            bad(f"klt_min_tracks ({self.klt_min_tracks}) must not exceed klt_features "
+                f"({self.klt_features})")
+        positive = ("essential_threshold_px", "pnp_threshold_px", "tri_max_reproj_px",
+                    "ba_huber_px", "init_parallax_deg", "kf_parallax_deg", "ground_window")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                bad(f"{name} must be positive, got {getattr(self, name)}")
+        non_negative = ("refine_fb_max_px", "klt_fb_max_px", "klt_epipolar_px",
+                        "search_radius_px", "kf_min_parallax_deg", "tri_min_angle_deg",
+                        "ba_rel_tol")
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                bad(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.essential_prob < 1:
+            bad(f"essential_prob must be in (0, 1), got {self.essential_prob}")
+        if not 0 < self.kf_min_tracked_ratio <= 1:
+            bad(f"kf_min_tracked_ratio must be in (0, 1], got {self.kf_min_tracked_ratio}")
+        if not 0 <= self.ground_max_tilt_deg < 90:
+            bad(f"ground_max_tilt_deg must be in [0, 90), got {self.ground_max_tilt_deg}")
 
     def parallax_px(self, deg: float, focal: float) -> float:
         """An angle as pixels of flow for focal length ``focal``."""
@@ -215,19 +255,11 @@ class VOConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> VOConfig:
-        """Settings from a TOML file: keys at the top level or in a ``[vo]`` table."""
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise VOError("config file not found", p) from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise VOError(f"cannot read config: {e.__class__.__name__}", p) from None
-        except tomllib.TOMLDecodeError as e:
-            raise VOError(f"not valid TOML: {e}", p) from None
-        if isinstance(data.get("vo"), dict):
-            data = data["vo"]
-        return cls.from_dict(data, p)
+        """Settings from a TOML file: keys under ``[vo]`` (or at the top level), read as
+        ``--config`` reads them (:mod:`vo.settings`; other sections are checked too)."""
+        from vo.settings import Settings, file_layer
+
+        return Settings([file_layer(path, "vo")]).build("vo")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

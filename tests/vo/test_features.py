@@ -101,7 +101,7 @@ def test_config_ratio_range_and_toml(tmp_path):
     p.write_text('ratio = 0.99\n')
     with pytest.raises(VOError, match="ratio"):
         VOConfig.from_toml(p)
-    p.write_text('fuse_points = "no"\n')
+    p.write_text('fuse_points = "maybe"\n')
     with pytest.raises(VOError, match="fuse_points"):
         VOConfig.from_toml(p)
     p.write_text('fuse_points = false\n')
