@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from lanefollow import LaneError
-from lanefollow.config import LaneConfig, load_config, parse_set, preset_names
+from lanefollow.config import LaneConfig, preset_names
 from lanefollow.evaluate import DEFAULT_THRESHOLD_PX, evaluate, ideal_steer, load_labels
 from lanefollow.files import (
     IMAGE_EXT,
@@ -25,7 +25,7 @@ from lanefollow.files import (
     read_lateral,
     write_json,
 )
-from vo.cliutil import apply_common, make_parser, progress
+from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser, progress
 from vo.fileio import atomic_write_text
 
 log = logging.getLogger("lanefollow")
@@ -40,15 +40,13 @@ Run 'kartvo lane COMMAND --help' for a command's options."""
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="kart",
-                   help=f"settings preset: {', '.join(preset_names())} or a TOML file "
-                        "(default kart)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one setting (repeatable), e.g. --set canny_low=30")
+    # --preset, --config FILE.toml, --set [lane.]key=value: the project-wide scheme (vo.settings)
+    add_config_options(p, "lane", presets=True, default_preset="kart",
+                       preset_names=preset_names())
 
 
 def _config(args: argparse.Namespace) -> LaneConfig:
-    return load_config(args.preset, **parse_set(args.set))
+    return config_from_args(args, "lane")
 
 
 def cmd_detect(argv: list[str]) -> int:

@@ -62,3 +62,48 @@ def parse_frames(text: str) -> slice:
     if len(vals) == 3 and vals[2] is not None and vals[2] <= 0:
         raise VOError(f"--frames step must be positive, got {text!r}")
     return slice(*vals)
+
+
+def add_config_options(p: argparse.ArgumentParser, section: str | None = None,
+                       presets: bool = False, default_preset: str | None = None,
+                       preset_names: Iterable[str] = ()) -> None:
+    """``--config FILE.toml`` (repeatable), ``--set section.key=value`` (repeatable) and, with
+    ``presets``, ``--preset NAME|FILE``: the project-wide settings options (:mod:`vo.settings`).
+    ``section`` is the command's own config section: ``--set key=value`` and keys outside any
+    table of a ``--config`` file mean that section. Build the config with
+    :func:`config_from_args`."""
+    own = f" (bare keys mean [{section}])" if section else ""
+    if presets:
+        p.add_argument("--preset", default=default_preset, metavar="NAME|FILE",
+                       help="settings preset: a name (`kartvo config show --help` lists them) or "
+                            "a TOML file of the --config shape"
+                            + (f" (default {default_preset})" if default_preset else ""))
+    p.add_argument("--config", action="append", default=[], metavar="FILE.toml",
+                   help="settings file, one table per package ([vo], [lane], [retrieval], "
+                        f"[map], [drive]){own}; repeatable, later files win")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help=f"override one setting, e.g. --set vo.ratio=0.8{own}; repeatable, "
+                        "applied after --config")
+    p.set_defaults(config_section=section)
+
+
+def settings_from_args(args: argparse.Namespace):
+    """The layered :class:`vo.settings.Settings` of ``--preset``, ``--config`` and ``--set``;
+    every value of every section is checked here, before any work starts."""
+    from vo.settings import Settings
+
+    return Settings.from_sources(getattr(args, "preset", None), getattr(args, "config", []) or [],
+                                 getattr(args, "set", []) or [],
+                                 getattr(args, "config_section", None))
+
+
+def config_from_args(args: argparse.Namespace, section: str | None = None, **overrides: object):
+    """Section ``section``'s config dataclass (default: the command's own section) from
+    ``--preset`` / ``--config`` / ``--set``, then ``overrides`` (the command's own options;
+    ``None`` = not given)."""
+    from vo.errors import VOError
+
+    section = section or getattr(args, "config_section", None)
+    if section is None:
+        raise VOError("config_from_args needs a section (add_config_options(p, section))")
+    return settings_from_args(args).build(section, **overrides)

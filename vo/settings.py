@@ -466,7 +466,15 @@ class Settings:
                        for f, own in preset_files(preset, default_section)]
         layers += [file_layer(c, default_section) for c in configs]
         layers.append(parse_assignments(sets, default_section))
-        return cls(layers)
+        out = cls(layers)
+        out.check()
+        return out
+
+    def check(self) -> None:
+        """Build every section some layer sets, so that a range error in any of them (not only
+        in the section the command uses) is reported before any work starts."""
+        for name in self.sections():
+            self.build(name)
 
     def sections(self) -> list[str]:
         """Sections that some layer sets."""

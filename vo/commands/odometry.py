@@ -2,8 +2,9 @@
 
 Writes one pose per input frame (TUM or KITTI format, atomically), prints the run statistics
 (frames, keyframes, inliers, matches before/after the ratio test, failures, ms/frame) and, when
-the source has ground truth, the Sim(3)-aligned ATE. Settings: defaults of ``VOConfig``, then
-``--config FILE`` (TOML), then the options given here.
+the source has ground truth, the Sim(3)-aligned ATE. Settings (:mod:`vo.settings`): defaults of
+``VOConfig``, then ``--config FILE.toml`` (section ``[vo]``), then ``--set vo.key=value``, then the
+options given here (``--features``, ``--ratio`` ...).
 
 Packages above ``vo`` add options through the ``kartvo.odometry_extensions`` entry points
 (:class:`OdometryExtension`: ``--map`` from ``retrieval``, ``--loop-closure`` from ``mapping``), so
@@ -24,7 +25,14 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from vo.cliutil import apply_common, make_parser, parse_frames, progress
+from vo.cliutil import (
+    add_config_options,
+    apply_common,
+    config_from_args,
+    make_parser,
+    parse_frames,
+    progress,
+)
 from vo.errors import VOError
 from vo.trajectory import Trajectory
 
@@ -84,7 +92,7 @@ def add_vo_options(p: argparse.ArgumentParser) -> None:
                    help="camera of a multi-camera recording (kart recordings: centre, left, "
                         "right; default centre)")
     p.add_argument("--calib", help="calibration file overriding the source's own")
-    p.add_argument("--config", help="TOML file with VO settings (keys of vo.config.VOConfig)")
+    add_config_options(p, "vo")
     p.add_argument("--max-frames", type=int, help="use at most N frames")
     p.add_argument("--frames", type=parse_frames, metavar="START:STOP",
                    help="use only these frames (a Python slice of frame positions, e.g. 0:254; "
@@ -95,14 +103,14 @@ def add_vo_options(p: argparse.ArgumentParser) -> None:
 
 
 def load_config(args: argparse.Namespace, **overrides: object) -> VOConfig:
-    from vo.config import VOConfig
-
     mf = getattr(args, "max_frames", None)
     if mf is not None and mf < 1:
         raise VOError(f"--max-frames must be at least 1, got {mf}")
-    cfg = VOConfig.from_toml(args.config) if getattr(args, "config", None) else VOConfig()
-    return cfg.replace(max_frames=getattr(args, "max_frames", None),
-                       camera_height=getattr(args, "camera_height", None), **overrides)
+    # defaults < --config files < --set < the options of this command (vo.settings)
+    cfg: VOConfig = config_from_args(args, "vo", max_frames=mf,
+                                     camera_height=getattr(args, "camera_height", None),
+                                     **overrides)
+    return cfg
 
 
 def open_from_args(args: argparse.Namespace) -> FrameSource:
@@ -118,6 +126,17 @@ def open_from_args(args: argparse.Namespace) -> FrameSource:
     if getattr(args, "frames", None) is not None:
         kw["frames"] = args.frames
     return open_source(args.source, kind, camera=args.calib, **kw)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """-o and --plot can be written (checked before the VO run, not after it)."""
+    from vo.fileio import check_output_file, loads_as
+
+    inputs = [args.source, args.calib, *(getattr(args, "config", None) or [])]
+    check_output_file(args.out, "-o", inputs=inputs, overwrite=args.overwrite,
+                      replaceable=loads_as(Trajectory.load), kind="trajectory")
+    if args.plot:
+        check_output_file(args.plot, "--plot", inputs=inputs)
 
 
 def frames_of(src: FrameSource, max_frames: int | None) -> tuple[Iterator[Frame], int]:
@@ -138,6 +157,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--matcher", choices=("bf", "flann", "klt"))
     p.add_argument("--ratio", type=float, help="Lowe ratio (default 0.7, range 0.5-0.95)")
     p.add_argument("--plot", help="write a top-view plot of the trajectory here (PNG)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing -o file that is not a trajectory")
     extensions = load_extensions()
     for ext in extensions:
         ext.add_arguments(p)
@@ -150,6 +171,7 @@ def main(argv: list[str]) -> int:
     from vo.odometry import run_vo
     from vo.odometry_report import plot_trajectories, score
 
+    check_outputs(args)
     cfg = load_config(args, features=args.features, matcher=args.matcher, ratio=args.ratio)
     for ext in active:
         cfg = ext.configure(args, cfg)
