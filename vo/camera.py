@@ -9,6 +9,7 @@ distortion_coefficients) and ROS ``camera_info`` YAML.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -322,15 +323,80 @@ def camera_from_opencv_xml(text: str, path: Path | None = None,
     return _make(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h, dist, path)
 
 
+MAX_YAML_BYTES = 1_000_000  # calibration files are a few kB; anything larger is not one
+_OPENCV_HEADER = re.compile(r"\A\ufeff?%YAML:\d+\.\d+[ \t]*(?=\r?\n|\Z)")
+
+
+def _yaml_loader():
+    """A ``yaml.SafeLoader`` for calibration files: ``!!opencv-matrix`` nodes as mappings
+    (``rows``, ``cols``, ``dt``, ``data``) and no aliases (``*a``: a few of them nest into an
+    exponentially large document)."""
+    import yaml
+
+    class CalibrationLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):  # noqa: ANN001 - PyYAML's signature
+            if self.check_event(yaml.AliasEvent):
+                ev = self.peek_event()
+                raise yaml.composer.ComposerError(
+                    None, None, "aliases (*name) are not allowed in calibration files",
+                    ev.start_mark)
+            return super().compose_node(parent, index)
+
+    def opencv_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> dict:
+        if not isinstance(node, yaml.MappingNode):
+            raise yaml.constructor.ConstructorError(
+                None, None, "!!opencv-matrix must be a mapping of rows, cols, dt and data",
+                node.start_mark)
+        return loader.construct_mapping(node, deep=True)
+
+    CalibrationLoader.add_constructor("tag:yaml.org,2002:opencv-matrix", opencv_matrix)
+    return CalibrationLoader
+
+
+def parse_yaml(text: str, path: Path | None = None) -> object:
+    """A calibration YAML text (OpenCV ``FileStorage``, ROS ``camera_info``, EuRoC/Kalibr
+    ``sensor.yaml``) parsed by PyYAML's safe loader; OpenCV's ``%YAML:1.0`` header line (not
+    valid YAML) is dropped and ``!!opencv-matrix`` nodes become mappings. Any malformed text is
+    a :class:`VOError` naming ``path`` and the line.
+
+    ``cv2.FileStorage`` is never used on these files: OpenCV 5.1's YAML reader loops forever on
+    some malformed texts (found by fuzzing, tests/vo/test_camera.py)."""
+    import yaml
+
+    if len(text) > MAX_YAML_BYTES:
+        raise VOError(f"too large for a calibration file ({len(text)} characters)", path)
+    text = _OPENCV_HEADER.sub("", text, count=1)       # keeps the line numbers
+    try:
+        return yaml.load(text, Loader=_yaml_loader())  # noqa: S506 - a SafeLoader subclass
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        problem = (e.problem or e.context or "malformed").strip()
+        if "<stream end>" in problem and (e.context or "").startswith("while parsing a flow"):
+            m = e.context_mark
+            where = f"line {m.line + 1}: " if m is not None else where
+            problem = "unclosed [ or { (the file ends inside it)"
+        elif "could not determine a constructor for the tag" in problem:
+            problem = f"unsupported YAML tag {problem.rsplit(' ', 1)[-1]}"
+        raise VOError(f"not valid YAML: {where}{problem}", path) from None
+    except yaml.YAMLError as e:
+        raise VOError(f"not valid YAML: {str(e).splitlines()[0] if str(e) else 'malformed'}",
+                      path) from None
+    except RecursionError:
+        raise VOError("not valid YAML: nested too deeply", path) from None
+    except (ValueError, TypeError, OverflowError) as e:
+        # a scalar that matches a YAML type but is out of its range (2001-13-45, 10**5000)
+        raise VOError(f"not valid YAML: bad value ({str(e).splitlines()[0][:80]})",
+                      path) from None
+
+
 def camera_from_yaml_text(text: str, path: Path | None = None,
                           size: tuple[int, int] | None = None) -> PinholeCamera:
     """OpenCV ``FileStorage`` YAML, ROS ``camera_info`` YAML or EuRoC ``sensor.yaml``.
 
-    Parsed by :mod:`vo.miniyaml` (no PyYAML; tags such as ``!!opencv-matrix`` ignored), not
-    by ``cv2.FileStorage``, which can hang on malformed text.
+    Parsed by :func:`parse_yaml` (PyYAML's safe loader), not by ``cv2.FileStorage``, which
+    can hang on malformed text.
     """
-    from vo.miniyaml import parse_yaml
-
     d = parse_yaml(text, path)
     if not isinstance(d, dict):
         raise VOError("expected a YAML mapping of calibration keys", path)

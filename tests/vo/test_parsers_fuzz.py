@@ -9,9 +9,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vo.camera import PinholeCamera, load_camera
+from vo.camera import PinholeCamera, load_camera, parse_yaml
 from vo.errors import VOError
-from vo.miniyaml import parse_yaml
 from vo.trajectory import Trajectory, quat_to_rot
 
 FUZZ = settings(max_examples=150, deadline=None,
@@ -77,7 +76,7 @@ yaml_atoms = st.sampled_from(["a:", "b: 1", "- x", "  - 2", "[1, 2", "]", "{a: [
 
 @FUZZ
 @given(st.lists(st.one_of(yaml_atoms, st.text(max_size=20)), max_size=12).map("\n".join))
-def test_miniyaml_and_ros_yaml(text: str):
+def test_calibration_yaml(text: str):
     try:
         parse_yaml(text)
     except VOError:
