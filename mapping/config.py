@@ -1,0 +1,91 @@
+"""Settings of the mapping layer (pose graphs, loop closure, offline reconstruction, 3-D view).
+
+One frozen dataclass, ``MapConfig``; each default names where it comes from. Loadable from a
+TOML/YAML mapping with :meth:`MapConfig.from_mapping` (unknown keys are an error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from mapping import MapError
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    # --- pose graph -------------------------------------------------------------------------
+    # Robust kernel on loop factors. Cauchy, not Huber: issue 11 / DESIGN.md "facts checked" — on
+    # the real KITTI 00 graph with wrong loops a Cauchy kernel kept the solution, Huber did not
+    # (measured again in tests/mapping/test_posegraph_kitti.py).
+    robust: str = "cauchy"                 # cauchy | huber | none | gnc
+    # Cauchy scale on the whitened residual norm: the square root of the 95 % chi-square quantile
+    # for the factor's dimension (6 for SE(3), 7 for Sim(3)) — a loop that fits its noise model
+    # keeps weight > 0.5; the same 95 % chi-square gating ORB-SLAM uses for its outlier tests.
+    # None = that quantile; a number overrides it.
+    robust_k: float | None = None
+    # A loop counts as down-weighted when its final kernel weight is below this (weight 0.5 is
+    # where the whitened residual equals k, i.e. the loop lies outside its 95 % gate).
+    downweight_below: float = 0.5
+    # After the robust solve, drop the loops left outside their gate and solve again (a Cauchy
+    # kernel lets each wrong loop still pull with ~k^2/r; KITTI 00 with 50 % wrong loops: ATE
+    # 4.6 m with one pass, see tests/mapping/test_posegraph_kitti.py for the two-pass figure).
+    reject_downweighted: bool = True
+    # Levenberg-Marquardt stop rules: GTSAM's defaults (relative error 1e-5, 100 iterations).
+    lm_max_iterations: int = 100
+    lm_relative_error_tol: float = 1e-5
+    # Information of odometry / loop factors when the caller gives none (1-sigma values). Rotation
+    # 0.15 deg and 2 cm per step are the drift figures issue 11 uses for the KITTI 00 graph; a
+    # verified loop is trusted like five odometry steps (sqrt(5) larger sigma is the practice of
+    # ORB-SLAM's essential graph giving loop and odometry edges equal weight, loosened a little
+    # because a loop's relative pose comes from one PnP/Sim(3) fit, not a tracked map).
+    odom_sigma_rot_deg: float = 0.15
+    odom_sigma_trans: float = 0.02
+    odom_sigma_log_scale: float = 0.01     # Sim(3): 1 % scale drift per keyframe step
+    loop_sigma_factor: float = 2.236
+    # --- loop candidates (mapping.loops) ---------------------------------------------------
+    # Keyframes closer than this in time are never loop candidates (ORB-SLAM skips covisible
+    # keyframes; a time window does the same for a kart that drives on: 10 s is ~1/3 of a UTrack lap
+    # at the renderer's default speed, notes/SIM.md).
+    loop_min_separation_s: float = 10.0
+    loop_top_k: int = 3                    # candidates verified per keyframe (DBoW2/ORB-SLAM: 3)
+    # Geometric verification: essential-matrix inliers and shared triangulated points
+    # (ORB-SLAM2 needs >= 20 Sim(3) inliers and >= 40 after projection search; we need both).
+    loop_min_matches: int = 40
+    loop_min_inliers: int = 30
+    loop_min_points: int = 20
+    loop_max_reproj_px: float = 3.0
+    ratio: float = 0.7                     # Lowe ratio test; the thesis' 0.7 (vo.config)
+    # --- offline bundle adjustment ---------------------------------------------------------
+    ba_huber_px: float = 2.0               # Huber on reprojection (ORB-SLAM: sqrt(5.991) px)
+    ba_max_nfev: int = 30
+    ba_min_obs: int = 2
+
+    def cauchy_k(self, dim: int) -> float:
+        """The Cauchy scale for a factor of dimension ``dim`` (see ``robust_k``)."""
+        if self.robust_k is not None:
+            return float(self.robust_k)
+        from scipy.stats import chi2
+
+        return float(chi2.ppf(0.95, dim) ** 0.5)
+
+    def __post_init__(self) -> None:
+        if self.robust not in ("cauchy", "huber", "none", "gnc"):
+            raise MapError(f"robust must be cauchy|huber|none|gnc, got {self.robust!r}")
+        for name in ("odom_sigma_rot_deg", "odom_sigma_trans", "odom_sigma_log_scale",
+                     "loop_sigma_factor", "loop_min_separation_s", "loop_max_reproj_px"):
+            v = getattr(self, name)
+            if not v > 0:
+                raise MapError(f"{name} must be > 0, got {v!r}")
+        if self.robust_k is not None and not self.robust_k > 0:
+            raise MapError(f"robust_k must be > 0, got {self.robust_k!r}")
+        if not 0 < self.ratio < 1:
+            raise MapError(f"ratio must be in (0, 1), got {self.ratio!r}")
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any], path: str | None = None) -> MapConfig:
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(values) - names)
+        if bad:
+            raise MapError(f"unknown MapConfig keys: {', '.join(bad)}", path)
+        return replace(cls(), **values)

@@ -1,0 +1,566 @@
+"""Pose graphs on GTSAM: odometry and loop factors between keyframe poses, robust kernels on the
+loops, batch Levenberg-Marquardt (or GNC) and incremental ISAM2.
+
+A graph is plain data (:class:`PoseGraph`, numpy arrays); :func:`optimise` turns it into a GTSAM
+factor graph in the few visible steps of GTSAM's own examples — keys, noise models, factors,
+initial values, optimiser — and reports, per loop, its residual and kernel weight.
+
+Vertices are camera-to-world poses. Monocular graphs (``sim3=True``) give every vertex a scale as
+well (``Similarity3``: a point x in the keyframe's own, drifting units sits at ``s R x + t`` in the
+world), because monocular VO drifts in scale; graphs with known scale use ``Pose3``. Edge
+measurements are ``inv(X_i) @ X_j`` — the rigid part ``T`` (rotation, translation in vertex i's
+units) and the scale ratio ``s = s_j / s_i``. Information matrices are in GTSAM's tangent order:
+rotation (3), translation (3), then log-scale (1) for Sim(3).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapping import MapError
+from mapping.config import MapConfig
+
+
+def _sim3_dim(sim3: bool) -> int:
+    return 7 if sim3 else 6
+
+
+@dataclass(frozen=True)
+class PoseGraph:
+    ids: np.ndarray          # (N,) int64 vertex ids (unique)
+    poses: np.ndarray        # (N, 4, 4) initial camera-to-world poses (rigid)
+    scales: np.ndarray       # (N,) initial vertex scales (all 1 for SE(3) graphs)
+    edge_i: np.ndarray       # (E,) vertex index (row in ids) of each edge's first end
+    edge_j: np.ndarray       # (E,) second end
+    edge_T: np.ndarray       # (E, 4, 4) measured rigid part of inv(X_i) @ X_j
+    edge_s: np.ndarray       # (E,) measured scale ratio s_j / s_i (1 for SE(3))
+    edge_info: np.ndarray    # (E, d, d) information, d = 6 (SE(3)) or 7 (Sim(3))
+    edge_loop: np.ndarray    # (E,) True for loop edges (robust kernel), False for odometry
+    sim3: bool = False
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def n_loops(self) -> int:
+        return int(self.edge_loop.sum())
+
+    @property
+    def loop_index(self) -> np.ndarray:
+        """Edge indices of the loop edges, in edge order."""
+        return np.flatnonzero(self.edge_loop)
+
+
+def validate(g: PoseGraph, path: str | None = None) -> None:
+    """Raise :class:`MapError` for anything GTSAM would choke on or silently mis-solve."""
+    n = len(g.ids)
+    d = _sim3_dim(g.sim3)
+    if n == 0:
+        raise MapError("the graph has no vertices", path)
+    if g.poses.shape != (n, 4, 4) or g.scales.shape != (n,):
+        raise MapError(f"vertex arrays disagree: {n} ids, poses {g.poses.shape}, scales "
+                       f"{g.scales.shape}", path)
+    if len(np.unique(g.ids)) != n:
+        raise MapError("duplicate vertex ids", path)
+    e = len(g.edge_i)
+    for name, arr, shape in (("edge_j", g.edge_j, (e,)), ("edge_T", g.edge_T, (e, 4, 4)),
+                             ("edge_s", g.edge_s, (e,)), ("edge_info", g.edge_info, (e, d, d)),
+                             ("edge_loop", g.edge_loop, (e,))):
+        if arr.shape != shape:
+            raise MapError(f"{name} has shape {arr.shape}, expected {shape}", path)
+    for name, arr in (("vertex pose", g.poses), ("vertex scale", g.scales),
+                      ("edge measurement", g.edge_T), ("edge scale", g.edge_s),
+                      ("edge information", g.edge_info)):
+        flat = arr.reshape(len(arr), int(np.prod(arr.shape[1:], dtype=np.int64)))
+        bad = ~np.isfinite(flat).all(axis=1)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            what = f"vertex {int(g.ids[k])}" if name.startswith("vertex") else \
+                f"edge {_edge_name(g, k)}"
+            raise MapError(f"{name} of {what} is not finite (NaN or inf)", path)
+    if (g.scales <= 0).any() or (g.edge_s <= 0).any():
+        raise MapError("scales must be positive", path)
+    if e and (g.edge_i.min() < 0 or g.edge_j.min() < 0 or g.edge_i.max() >= n
+              or g.edge_j.max() >= n):
+        raise MapError("an edge refers to a vertex that does not exist", path)
+    if e:
+        if (g.edge_i == g.edge_j).any():
+            k = int(np.flatnonzero(g.edge_i == g.edge_j)[0])
+            raise MapError(f"edge {_edge_name(g, k)} joins a vertex to itself", path)
+        sym = np.abs(g.edge_info - np.swapaxes(g.edge_info, 1, 2)).max(axis=(1, 2))
+        scale = np.abs(g.edge_info).max(axis=(1, 2))
+        asym = sym > 1e-6 * np.maximum(scale, 1e-300)
+        if asym.any():
+            k = int(np.flatnonzero(asym)[0])
+            raise MapError(f"information matrix of edge {_edge_name(g, k)} is not symmetric", path)
+        eig_min = np.linalg.eigvalsh(g.edge_info)[:, 0]
+        npd = eig_min <= 1e-12 * np.maximum(scale, 1e-300)
+        if npd.any():
+            k = int(np.flatnonzero(npd)[0])
+            raise MapError(f"information matrix of edge {_edge_name(g, k)} is not positive "
+                           f"definite (smallest eigenvalue {eig_min[k]:.3g})", path)
+    ncomp, labels = _components(n, g.edge_i, g.edge_j)
+    if ncomp > 1:
+        sizes = np.bincount(labels)
+        other = int(np.flatnonzero(labels != labels[0])[0])
+        raise MapError(f"the graph has {ncomp} disconnected components (sizes "
+                       f"{', '.join(str(int(s)) for s in sorted(sizes, reverse=True)[:5])}); "
+                       f"vertex {int(g.ids[other])} is not connected to vertex {int(g.ids[0])}",
+                       path)
+
+
+def _edge_name(g: PoseGraph, k: int) -> str:
+    n = len(g.ids)
+    i, j = int(g.edge_i[k]), int(g.edge_j[k])
+    a = str(int(g.ids[i])) if 0 <= i < n else f"#{i}"
+    b = str(int(g.ids[j])) if 0 <= j < n else f"#{j}"
+    return f"{a}-{b}"
+
+
+def _components(n: int, i: np.ndarray, j: np.ndarray) -> tuple[int, np.ndarray]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    a = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    return connected_components(a, directed=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# building graphs from trajectories
+
+def relative(Ta: np.ndarray, Tb: np.ndarray, sa: float = 1.0, sb: float = 1.0,
+             ) -> tuple[np.ndarray, float]:
+    """Rigid part and scale ratio of ``inv(X_a) @ X_b`` for X = (pose, scale)."""
+    Ra, ta = Ta[:3, :3], Ta[:3, 3]
+    T = np.eye(4)
+    T[:3, :3] = Ra.T @ Tb[:3, :3]
+    T[:3, 3] = Ra.T @ (Tb[:3, 3] - ta) / sa
+    return T, sb / sa
+
+
+def information(sigma_rot_rad: float, sigma_trans: float, sigma_log_scale: float | None,
+                ) -> np.ndarray:
+    """Diagonal information in GTSAM's tangent order (rotation, translation, [log-scale])."""
+    s = [sigma_rot_rad] * 3 + [sigma_trans] * 3
+    if sigma_log_scale is not None:
+        s.append(sigma_log_scale)
+    return np.diag(1.0 / np.square(s))
+
+
+def chain_graph(poses: np.ndarray, loops: np.ndarray | None = None,
+                loop_T: np.ndarray | None = None, loop_s: np.ndarray | None = None,
+                sim3: bool = False, cfg: MapConfig | None = None,
+                ids: np.ndarray | None = None, odom_info: np.ndarray | None = None,
+                loop_info: np.ndarray | None = None) -> PoseGraph:
+    """A graph whose odometry edges are the relative motions of consecutive ``poses`` (the
+    initial values too) plus loop edges ``loops`` (K×2 vertex indices) measuring ``loop_T``
+    (K×4×4) and ``loop_s`` (K,)."""
+    cfg = cfg or MapConfig()
+    poses = np.asarray(poses, dtype=np.float64)
+    n = len(poses)
+    d = _sim3_dim(sim3)
+    if odom_info is None:
+        odom_info = information(np.deg2rad(cfg.odom_sigma_rot_deg), cfg.odom_sigma_trans,
+                                cfg.odom_sigma_log_scale if sim3 else None)
+    if loop_info is None:
+        loop_info = odom_info / cfg.loop_sigma_factor ** 2
+    Ri = poses[:-1, :3, :3]
+    rel = np.tile(np.eye(4), (max(n - 1, 0), 1, 1))
+    rel[:, :3, :3] = np.swapaxes(Ri, 1, 2) @ poses[1:, :3, :3]
+    rel[:, :3, 3] = np.einsum("nji,nj->ni", Ri, poses[1:, :3, 3] - poses[:-1, :3, 3])
+    ei = [np.arange(n - 1)]
+    ej = [np.arange(1, n)]
+    eT = [rel]
+    es = [np.ones(n - 1)]
+    einfo = [np.broadcast_to(odom_info, (n - 1, d, d))]
+    eloop = [np.zeros(n - 1, dtype=bool)]
+    if loops is not None and len(loops):
+        loops = np.asarray(loops, dtype=np.int64).reshape(-1, 2)
+        k = len(loops)
+        ei.append(loops[:, 0])
+        ej.append(loops[:, 1])
+        eT.append(np.asarray(loop_T, dtype=np.float64).reshape(k, 4, 4))
+        es.append(np.ones(k) if loop_s is None else np.asarray(loop_s, dtype=np.float64))
+        li = np.asarray(loop_info, dtype=np.float64)
+        einfo.append(np.broadcast_to(li, (k, d, d)) if li.ndim == 2 else li)
+        eloop.append(np.ones(k, dtype=bool))
+    return PoseGraph(ids=np.arange(n, dtype=np.int64) if ids is None else np.asarray(ids),
+                     poses=poses, scales=np.ones(n), edge_i=np.concatenate(ei),
+                     edge_j=np.concatenate(ej), edge_T=np.concatenate(eT),
+                     edge_s=np.concatenate(es), edge_info=np.ascontiguousarray(
+                         np.concatenate(einfo)), edge_loop=np.concatenate(eloop), sim3=sim3)
+
+
+# ---------------------------------------------------------------------------------------------
+# GTSAM conversion
+
+def _gtsam():
+    import gtsam
+
+    return gtsam
+
+
+def to_gtsam_value(T: np.ndarray, s: float, sim3: bool, checked: bool = False):
+    """A GTSAM Pose3, or a Similarity3 whose normalised matrix is ``[s R, t; 0, 1]``.
+    ``checked``: the rotation is already orthonormal (see :func:`orthonormalised`)."""
+    gtsam = _gtsam()
+    if not checked:
+        T = orthonormalised(T[None])[0]
+    if not sim3:
+        return gtsam.Pose3(np.asarray(T, dtype=np.float64))
+    R = gtsam.Rot3(T[:3, :3])
+    # gtsam.Similarity3(R, t', s).matrix() = [R t'; 0 1/s] ~ [sR, s t'; 0 1]
+    return gtsam.Similarity3(R, np.asarray(T[:3, 3], dtype=np.float64) / s, float(s))
+
+
+def from_gtsam_value(v, sim3: bool) -> tuple[np.ndarray, float]:
+    T = np.eye(4)
+    if not sim3:
+        m = v.matrix()
+        return m, 1.0
+    s = float(v.scale())
+    T[:3, :3] = v.rotation().matrix()
+    T[:3, 3] = np.asarray(v.translation()) * s
+    return T, s
+
+
+def orthonormalised(T: np.ndarray) -> np.ndarray:
+    """Copies of the (N, 4, 4) poses with the nearest rotation matrices (file round-off)."""
+    T = np.array(T, dtype=np.float64)
+    u, _, vt = np.linalg.svd(T[:, :3, :3])
+    flip = np.linalg.det(u @ vt) < 0
+    u[flip, :, -1] *= -1
+    T[:, :3, :3] = u @ vt
+    return T
+
+
+def _noise(info: np.ndarray, cache: dict | None = None):
+    if cache is not None:
+        key = info.tobytes()
+        hit = cache.get(key)
+        if hit is None:
+            hit = cache[key] = _noise(info)
+        return hit
+    gtsam = _gtsam()
+    if np.count_nonzero(info - np.diag(np.diag(info))) == 0:
+        return gtsam.noiseModel.Diagonal.Precisions(np.diag(info).copy())
+    return gtsam.noiseModel.Gaussian.Information(np.array(info))
+
+
+def _robust(base, kind: str, k: float):
+    gtsam = _gtsam()
+    if kind == "cauchy":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(k), base)
+    if kind == "huber":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), base)
+    return base
+
+
+def _between(i: int, j: int, T: np.ndarray, s: float, noise, sim3: bool, checked: bool = False):
+    gtsam = _gtsam()
+    z = to_gtsam_value(T, s, sim3, checked)
+    if sim3:
+        return gtsam.BetweenFactorSimilarity3(i, j, z, noise)
+    return gtsam.BetweenFactorPose3(i, j, z, noise)
+
+
+def _prior(i: int, T: np.ndarray, s: float, sim3: bool, sigma: float = 1e-6):
+    gtsam = _gtsam()
+    noise = gtsam.noiseModel.Isotropic.Sigma(_sim3_dim(sim3), sigma)
+    if sim3:
+        return gtsam.PriorFactorSimilarity3(i, to_gtsam_value(T, s, True), noise)
+    return gtsam.PriorFactorPose3(i, to_gtsam_value(T, s, False), noise)
+
+
+def _values(g: PoseGraph, poses: np.ndarray | None = None, scales: np.ndarray | None = None):
+    gtsam = _gtsam()
+    poses = g.poses if poses is None else poses
+    scales = g.scales if scales is None else scales
+    poses = orthonormalised(poses)
+    vals = gtsam.Values()
+    for k in range(len(g.ids)):
+        vals.insert(k, to_gtsam_value(poses[k], scales[k], g.sim3, checked=True))
+    return vals
+
+
+def build_factor_graph(g: PoseGraph, robust: str, k: float, keep: np.ndarray | None = None):
+    """The GTSAM graph: a prior fixing vertex 0 (the gauge: pose, and scale for Sim(3)), Gaussian
+    odometry factors, loop factors with the robust kernel ``robust`` ("none" and "gnc": plain
+    Gaussian; GNC reweights them itself)."""
+    gtsam = _gtsam()
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(_prior(0, g.poses[0], float(g.scales[0]), g.sim3))
+    meas = orthonormalised(g.edge_T)
+    plain: dict = {}
+    robustified: dict = {}
+    for e in range(len(g.edge_i)):
+        if keep is not None and not keep[e]:
+            continue
+        noise = _noise(g.edge_info[e], plain)
+        if g.edge_loop[e] and robust in ("cauchy", "huber"):
+            key = g.edge_info[e].tobytes()
+            if key not in robustified:
+                robustified[key] = _robust(noise, robust, k)
+            noise = robustified[key]
+        graph.add(_between(int(g.edge_i[e]), int(g.edge_j[e]), meas[e], float(g.edge_s[e]),
+                           noise, g.sim3, checked=True))
+    return graph
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+
+@dataclass(frozen=True)
+class LoopReport:
+    edge: np.ndarray          # (K,) edge index of each loop
+    i: np.ndarray             # (K,) vertex ids
+    j: np.ndarray
+    residual_before: np.ndarray   # (K,) whitened residual norm (sigmas) at the initial values
+    residual_after: np.ndarray    # (K,) ... at the solution
+    rot_err_deg: np.ndarray       # (K,) rotation disagreement at the solution
+    trans_err: np.ndarray         # (K,) translation disagreement at the solution (i's units)
+    weight: np.ndarray            # (K,) final robust weight in [0, 1] (1 = fully trusted)
+    downweighted: np.ndarray      # (K,) bool: weight below MapConfig.downweight_below
+    rejected: np.ndarray          # (K,) bool: dropped before the final pass (weight reported 0)
+
+    @property
+    def n_downweighted(self) -> int:
+        return int(self.downweighted.sum())
+
+
+@dataclass(frozen=True)
+class PoseGraphResult:
+    poses: np.ndarray         # (N, 4, 4) optimised camera-to-world poses
+    scales: np.ndarray        # (N,) optimised vertex scales (1 for SE(3))
+    loops: LoopReport
+    error_before: float       # total (robust) graph error at the initial values
+    error_after: float
+    iterations: int
+    seconds: float            # wall time of the optimisation
+    cpu_seconds: float        # CPU time of this process (the machine may be shared)
+    method: str
+    kernel: str
+    extra: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        lr = self.loops
+        return (f"pose graph ({self.method}, {self.kernel}): {len(self.poses)} vertices, "
+                f"{len(lr.edge)} loops, {lr.n_downweighted} down-weighted "
+                f"({int(lr.rejected.sum())} rejected); error "
+                f"{self.error_before:.4g} -> {self.error_after:.4g} in {self.iterations} "
+                f"iterations, {self.seconds:.2f} s")
+
+
+def _residuals(g: PoseGraph, poses: np.ndarray, scales: np.ndarray, edges: np.ndarray,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whitened residual norm, rotation error (deg) and translation error of ``edges``."""
+    gtsam = _gtsam()
+    r = np.zeros(len(edges))
+    rot = np.zeros(len(edges))
+    tr = np.zeros(len(edges))
+    for n, e in enumerate(edges):
+        i, j = int(g.edge_i[e]), int(g.edge_j[e])
+        Tij, sij = relative(poses[i], poses[j], scales[i], scales[j])
+        z = to_gtsam_value(g.edge_T[e], float(g.edge_s[e]), g.sim3)
+        x = to_gtsam_value(Tij, sij, g.sim3)
+        err = np.asarray((gtsam.Similarity3 if g.sim3 else gtsam.Pose3).Logmap(z.between(x)))
+        L = np.linalg.cholesky(g.edge_info[e])
+        r[n] = float(np.linalg.norm(L.T @ err))
+        D = np.linalg.inv(g.edge_T[e]) @ Tij
+        rot[n] = np.rad2deg(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
+        tr[n] = float(np.linalg.norm(Tij[:3, 3] - g.edge_T[e][:3, 3]))
+    return r, rot, tr
+
+
+def _kernel_weight(r: np.ndarray, kind: str, k: float) -> np.ndarray:
+    if kind == "cauchy":
+        return k * k / (k * k + r * r)
+    if kind == "huber":
+        return np.where(r <= k, 1.0, k / np.maximum(r, 1e-300))
+    return np.ones_like(r)
+
+
+def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
+             robust: str | None = None) -> PoseGraphResult:
+    """Optimise ``g``: ``method`` "lm" (batch Levenberg-Marquardt), "gnc" (graduated
+    non-convexity over the loops, odometry known inliers) or "isam2" (incremental, vertex by
+    vertex as a live run would add them). ``robust`` overrides ``cfg.robust``."""
+    gtsam = _gtsam()
+    cfg = cfg or MapConfig()
+    kind = cfg.robust if robust is None else robust
+    if method == "gnc":
+        kind = "gnc"
+    if kind not in ("cauchy", "huber", "none", "gnc"):
+        raise MapError(f"unknown robust kernel {kind!r}")
+    k = cfg.cauchy_k(_sim3_dim(g.sim3))
+    loops = g.loop_index
+    r0, _, _ = _residuals(g, g.poses, g.scales, loops)
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    extra: dict = {}
+    if method == "isam2":
+        values, iters, err0, err1 = _run_isam2(g, kind, k)
+    elif kind == "gnc":
+        graph = build_factor_graph(g, "none", k)
+        initial = _values(g)
+        params = gtsam.GncLMParams()
+        # the prior (factor 0) and every odometry factor are known inliers; GNC judges loops
+        params.setKnownInliers([0] + [int(e) + 1 for e in np.flatnonzero(~g.edge_loop)])
+        params.setMaxIterations(cfg.lm_max_iterations)
+        opt = gtsam.GncLMOptimizer(graph, initial, params)
+        opt.setInlierCostThresholdsAtProbability(0.95)
+        values = opt.optimize()
+        w = np.asarray(opt.getWeights())
+        extra["gnc_weights"] = w[loops + 1]
+        err0, err1 = graph.error(initial), graph.error(values)
+        iters = -1
+    elif method == "lm":
+        graph = build_factor_graph(g, kind, k)
+        initial = _values(g)
+        values, iters = _lm(graph, initial, cfg)
+        err0, err1 = graph.error(initial), graph.error(values)
+        if cfg.reject_downweighted and kind in ("cauchy", "huber") and len(loops):
+            # Second pass without the loops the kernel pushed outside their gate: a Cauchy kernel
+            # still lets each rejected loop pull with a force ~k^2/r; dropping them removes that.
+            p1, s1 = _read_values(g, values)
+            r1, _, _ = _residuals(g, p1, s1, loops)
+            bad = _kernel_weight(r1, kind, k) < cfg.downweight_below
+            if bad.any():
+                keep = np.ones(len(g.edge_i), dtype=bool)
+                keep[loops[bad]] = False
+                graph = build_factor_graph(g, kind, k, keep=keep)
+                values, it2 = _lm(graph, values, cfg)
+                iters += it2
+                err1 = graph.error(values)
+                extra["rejected"] = bad
+    else:
+        raise MapError(f"unknown optimiser {method!r} (lm, gnc, isam2)")
+    seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    poses, scales = _read_values(g, values)
+    r1, rot, tr = _residuals(g, poses, scales, loops)
+    if kind == "gnc":
+        w = extra["gnc_weights"]
+    else:
+        w = _kernel_weight(r1, kind, k)
+    rejected = extra.pop("rejected", np.zeros(len(loops), dtype=bool))
+    w = np.where(rejected, 0.0, w)
+    report = LoopReport(edge=loops, i=g.ids[g.edge_i[loops]], j=g.ids[g.edge_j[loops]],
+                        residual_before=r0, residual_after=r1, rot_err_deg=rot, trans_err=tr,
+                        weight=w, downweighted=w < cfg.downweight_below, rejected=rejected)
+    return PoseGraphResult(poses=poses, scales=scales, loops=report, error_before=float(err0),
+                           error_after=float(err1), iterations=iters, seconds=seconds,
+                           cpu_seconds=cpu, method=method, kernel=kind, extra=extra)
+
+
+def _lm(graph, initial, cfg: MapConfig):
+    gtsam = _gtsam()
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.lm_max_iterations)
+    params.setRelativeErrorTol(cfg.lm_relative_error_tol)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+    values = opt.optimize()
+    return values, int(opt.iterations())
+
+
+def _read_values(g: PoseGraph, values) -> tuple[np.ndarray, np.ndarray]:
+    n = len(g.ids)
+    poses = np.zeros((n, 4, 4))
+    scales = np.ones(n)
+    get = values.atSimilarity3 if g.sim3 else values.atPose3
+    for v in range(n):
+        poses[v], scales[v] = from_gtsam_value(get(v), g.sim3)
+    return poses, scales
+
+
+# ---------------------------------------------------------------------------------------------
+# incremental (live) optimisation
+
+class IncrementalPoseGraph:
+    """ISAM2 over a growing graph: add each new vertex with its odometry edge, loops as they are
+    verified; :meth:`estimate` gives the current solution. Loops carry the robust kernel."""
+
+    def __init__(self, sim3: bool, cfg: MapConfig | None = None, robust: str | None = None,
+                 ) -> None:
+        gtsam = _gtsam()
+        self.cfg = cfg or MapConfig()
+        self.sim3 = sim3
+        self.kind = self.cfg.robust if robust is None else robust
+        if self.kind == "gnc":      # GNC is a batch method; live runs use Cauchy
+            self.kind = "cauchy"
+        self.k = self.cfg.cauchy_k(_sim3_dim(sim3))
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(0.01)
+        params.relinearizeSkip = 1
+        self.isam = gtsam.ISAM2(params)
+        self.n = 0
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self.iterations = 0
+
+    def add_vertex(self, pose: np.ndarray, scale: float = 1.0, odom_T: np.ndarray | None = None,
+                   odom_s: float = 1.0, info: np.ndarray | None = None) -> int:
+        """Add vertex ``self.n`` at the initial ``pose``; its odometry edge from the previous
+        vertex measures ``odom_T`` (default: the relative motion of the initial poses)."""
+        v = self.n
+        self._values.insert(v, to_gtsam_value(pose, scale, self.sim3))
+        if v == 0:
+            self._graph.add(_prior(0, pose, scale, self.sim3))
+        else:
+            if odom_T is None:
+                raise MapError("odometry edge needed for every vertex after the first")
+            if info is None:
+                info = information(np.deg2rad(self.cfg.odom_sigma_rot_deg),
+                                   self.cfg.odom_sigma_trans,
+                                   self.cfg.odom_sigma_log_scale if self.sim3 else None)
+            self._graph.add(_between(v - 1, v, odom_T, odom_s, _noise(info), self.sim3))
+        self.n += 1
+        return v
+
+    def add_edge(self, i: int, j: int, T: np.ndarray, s: float, info: np.ndarray,
+                 loop: bool = True) -> None:
+        noise = _noise(info)
+        if loop:
+            noise = _robust(noise, self.kind, self.k)
+        self._graph.add(_between(i, j, T, s, noise, self.sim3))
+
+    def update(self, extra_iterations: int = 0) -> None:
+        gtsam = _gtsam()
+        self.isam.update(self._graph, self._values)
+        for _ in range(extra_iterations):
+            self.isam.update()
+        self.iterations += 1 + extra_iterations
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+
+    def estimate(self):
+        return self.isam.calculateEstimate()
+
+
+def _run_isam2(g: PoseGraph, kind: str, k: float) -> tuple:
+    """Feed ``g`` to ISAM2 vertex by vertex (edges once both ends exist), as a live run would."""
+    inc = IncrementalPoseGraph(g.sim3, robust=kind)
+    inc.k = k
+    hi = np.maximum(g.edge_i, g.edge_j)
+    order = np.argsort(hi, kind="stable")
+    pos = 0
+    n = len(g.ids)
+    batch = build_factor_graph(g, kind if kind != "gnc" else "cauchy", k)
+    err0 = batch.error(_values(g))
+    for v in range(n):
+        inc._values.insert(v, to_gtsam_value(g.poses[v], float(g.scales[v]), g.sim3))
+        if v == 0:
+            inc._graph.add(_prior(0, g.poses[0], float(g.scales[0]), g.sim3))
+        inc.n += 1
+        while pos < len(order) and hi[order[pos]] <= v:
+            e = int(order[pos])
+            inc.add_edge(int(g.edge_i[e]), int(g.edge_j[e]), g.edge_T[e], float(g.edge_s[e]),
+                         g.edge_info[e], loop=bool(g.edge_loop[e]))
+            pos += 1
+        inc.update(extra_iterations=2 if g.edge_loop[order[max(pos - 1, 0)]] else 0)
+    inc.update(extra_iterations=3)
+    values = inc.estimate()
+    return values, inc.iterations, err0, batch.error(values)
