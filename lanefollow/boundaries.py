@@ -108,11 +108,18 @@ class LaneDetector:
         # straight within a tighter tolerance: its direction is all it gives
         self.cfg_border = replace(cfg, straight_tol_px=cfg.border_straight_tol
                                   * cfg.straight_tol_px)
+        self.adaptive = None
+        if cfg.auto:  # preset "auto": lanefollow.adaptive resolves the settings per run
+            from lanefollow.adaptive import AdaptiveDetector
+
+            self.adaptive = AdaptiveDetector(cfg)
 
     def detect(self, image: np.ndarray | None, prior: LaneBoundaries | None = None,
                ) -> LaneBoundaries:
         """Boundaries of ``image``. ``prior`` (the previous frame's boundaries, for image
         sequences) is tried on a side where the search finds nothing."""
+        if self.adaptive is not None:
+            return self.adaptive.detect(image, prior)  # type: ignore[return-value]
         bad = check_image(image)
         if bad:
             return LaneBoundaries(None, None, 0.0, bad)

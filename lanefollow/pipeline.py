@@ -37,14 +37,24 @@ _NO_SIDE = SideReading(0.0, 0.0, None, "no side camera")
 
 class LanePipeline:
     def __init__(self, cfg: LaneConfig, camera: object | None = None, track: bool = True) -> None:
-        self.cfg = cfg
         self.detector = LaneDetector(cfg)
-        self.tracker = BoundaryTracker(cfg) if track else None
-        self.steer = SteerEstimator(cfg, camera)
+        self.camera = camera
+        self._track = track
+        self._build(cfg)
+        self.prior: LaneBoundaries | None = None
+
+    def _build(self, cfg: LaneConfig) -> None:
+        self.cfg = cfg
+        self.tracker = BoundaryTracker(cfg) if self._track else None
+        self.steer = SteerEstimator(cfg, self.camera)
         self.side = {"left": OffTrackDetector(cfg, "left"),
                      "right": OffTrackDetector(cfg, "right")}
         self.fusion = Fusion(cfg)
-        self.prior: LaneBoundaries | None = None
+
+    def adaptation(self) -> object | None:
+        """What the adaptive default chose (``lanefollow.adaptive.Adaptation``), or None."""
+        a = self.detector.adaptive
+        return None if a is None else a.adaptation()
 
     def _centre(self, image: np.ndarray | None) -> LaneBoundaries:
         bad = check_image(image)
@@ -72,6 +82,11 @@ class LanePipeline:
     def decide(self, centre: np.ndarray | None, left: np.ndarray | None = None,
                right: np.ndarray | None = None, sides: bool = True) -> Decision:
         det = self._centre(centre)
+        a = self.detector.adaptive
+        if a is not None and a.cfg is not None and a.cfg is not self.cfg:
+            # the adaptive default resolved its settings from the first frame: steer, track,
+            # off-track and fusion follow them
+            self._build(a.cfg)
         w, h = self.cfg.width, self.cfg.height
         if (not self.cfg.check_size and isinstance(centre, np.ndarray) and centre.ndim >= 2
                 and not check_image(centre)):

@@ -19,6 +19,10 @@ def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
     a coloured surface (red tartan, green grass) drops out. ``red_minus_blue``: R - B, bright
     for orange/red tape on a white or grey floor. ``white_yellow``: the larger of luminance and
     2((R+G)/2 - B), so yellow paint (dark in grey on light asphalt) stands out like white.
+    Colour-contrast channels for tape (issue 13): ``yellow`` 2((R+G)/2 - B), ``blue``
+    2(B - (R+G)/2), ``green`` 2(G - (R+B)/2), each bright only for its hue on a grey or white
+    floor; ``dark``: 255 - the largest of B, G, R, bright for dark (black, blue, red) tape on a
+    light floor (the polarity flip of ``white``).
     """
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
@@ -36,6 +40,13 @@ def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
         return cv2.min(cv2.min(b, g), r)
     if channel == "red_minus_blue":
         return cv2.subtract(r, b)
+    if channel == "dark":
+        return cv2.bitwise_not(cv2.max(cv2.max(b, g), r))
+    if channel in ("yellow", "blue", "green"):
+        one, a, c = {"yellow": (b, r, g), "blue": (b, r, g), "green": (g, r, b)}[channel]
+        mix = cv2.addWeighted(a, 0.5, c, 0.5, 0.0)
+        diff = cv2.subtract(mix, one) if channel == "yellow" else cv2.subtract(one, mix)
+        return cv2.add(diff, diff)
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     yellow = cv2.subtract(cv2.addWeighted(r, 0.5, g, 0.5, 0.0), b)
     return cv2.max(grey, cv2.add(yellow, yellow))
@@ -80,6 +91,64 @@ def stretch(img: np.ndarray, pct: float, hi: float | None = None) -> np.ndarray:
     if abs(gain - 1.0) < 0.05:
         return img
     return cv2.convertScaleAbs(img, alpha=gain)
+
+
+SPECULAR_LEVEL = 240      # a highlight's core is clipped: the largest of B, G, R at least this
+SPECULAR_MAX_SIZE = 0.06  # ... its core spans at most this share of the image width ...
+SPECULAR_MAX_ELONG = 4.0  # ... is at most this many times longer than wide (bounding box) ...
+SPECULAR_MIN_FILL = 0.25  # ... and fills at least this share of it (a diagonal band does not)
+
+
+def specular_mask(image: np.ndarray, width: int) -> np.ndarray | None:
+    """255 over specular highlights (reflected ceiling lights on a glossy floor) of a BGR image,
+    None when there are none: compact blobs whose core is clipped (the largest of B, G, R >=
+    ``SPECULAR_LEVEL``), not a continuous band (tape or paint that clips stays: its core is long
+    or thin), grown by the core's own size for the bloom around it."""
+    if image.ndim != 3 or image.shape[2] < 3:
+        return None
+    img = image[:, :, :3]
+    core = cv2.max(cv2.max(img[:, :, 0], img[:, :, 1]), img[:, :, 2]) >= SPECULAR_LEVEL
+    if not core.any():
+        return None
+    n, lab, st, _ = cv2.connectedComponentsWithStats(core.astype(np.uint8), connectivity=8)
+    w, h, area = st[1:, 2].astype(float), st[1:, 3].astype(float), st[1:, 4].astype(float)
+    big, small = np.maximum(w, h), np.minimum(w, h)
+    spec = ((big <= max(2.0, SPECULAR_MAX_SIZE * width)) & (big <= SPECULAR_MAX_ELONG * small)
+            & (area >= SPECULAR_MIN_FILL * w * h))
+    if not spec.any():
+        return None
+    # a clipped core on tape or paint is part of a band: the region brighter than halfway from
+    # the floor's median to the core level around it is long; around a reflected light it is
+    # a blob too
+    chan = cv2.min(cv2.min(img[:, :, 0], img[:, :, 1]), img[:, :, 2])
+    mid = 0.5 * (percentile_level(chan, 50.0) + SPECULAR_LEVEL)
+    m, rlab, rst, _ = cv2.connectedComponentsWithStats((chan >= mid).astype(np.uint8),
+                                                       connectivity=8)
+    ys, xs = st[1:, 1] + st[1:, 3] // 2, st[1:, 0] + st[1:, 2] // 2
+    reg = rlab[ys, xs]
+    rbig = np.maximum(rst[reg, 2], rst[reg, 3]).astype(float)
+    rlen = np.hypot(rst[reg, 2], rst[reg, 3])
+    band = (reg > 0) & (rbig > max(3.0 * SPECULAR_MAX_SIZE * width, 1.0)) & (
+        rlen * rlen >= 5.0 * rst[reg, 4])
+    spec &= ~band
+    if not spec.any():
+        return None
+    lut = np.zeros(n, np.uint8)
+    lut[1:][spec] = 255
+    mask = lut[lab]
+    r = int(np.clip(np.ceil(np.median(big[spec])), 1, max(1.0, 0.02 * width)))
+    return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+
+
+def drop_speculars(chan: np.ndarray, image: np.ndarray, width: int) -> np.ndarray:
+    """``chan`` (the marking channel of ``image``'s pixels) with specular highlights replaced by
+    the channel's median level: a reflected light is neither marking nor an edge."""
+    mask = specular_mask(image, width)
+    if mask is None:
+        return chan
+    out = chan.copy()
+    out[mask > 0] = np.uint8(percentile_level(chan, 50.0))
+    return out
 
 
 def roi_rows(height: int, cfg: LaneConfig) -> tuple[int, int]:
@@ -144,6 +213,8 @@ class Preprocessor:
         h, w = image.shape[:2]
         x0, y0, x1, y1 = self.crop_box(w, h)
         chan = to_channel(image[y0:y1, x0:x1], self.channel)
+        if self.cfg.specular:
+            chan = drop_speculars(chan, image[y0:y1, x0:x1], w)
         if self.clahe is not None:
             chan = self.clahe.apply(chan)
         if self.blur:

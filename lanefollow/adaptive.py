@@ -1,0 +1,300 @@
+"""Ego-lane boundaries by tracing marking bands (small wide-angle cameras, curving tape).
+
+The Hough search of :mod:`lanefollow.boundaries` looks for long straight lines; through a
+wide-angle lens on a tape track with tight bends the boundaries are short, curved bands. Here the
+marking channel (after the top-hat and the specular rejection of :mod:`lanefollow.preprocess`) is
+thresholded into bands; each band that is long and thin (not a blob) gives its centre line row by
+row (the channel-weighted centroid of the band on that row); the near part of that centre line that
+is straight within ``straight_tol_px`` is the candidate segment. The ego boundary on each side is
+the candidate nearest to the image's bottom centre on that side (the labelling rule of
+``../shared/data/lanes_udacity_p1/LABELS.md``: the marking nearest the car on each side, near
+straight part). With a previous frame, a candidate that continues that frame's boundary wins
+over a nearer one that does not (continuity over time), and both are checked to be apart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from lanefollow.config import LaneConfig
+from lanefollow.lines import Segment
+from lanefollow.preprocess import Prepared
+
+MIN_ROWS = 0.15         # a band spans at least this share of the ROI's rows (or of its width)
+MIN_ELONGATION = 5.0    # ... and is this many times longer than its mean width
+MAX_BAND_WIDTH = 0.12   # its mean width (area / length) at most this share of the image width
+MAX_ANGLE_DEG = 80.0    # a boundary is at most this far from the image vertical (a tape across
+#                         the view ahead is no lane side)
+THRESHOLD_SHARE = 0.45  # band pixels: at least this share of the frame's paint level ...
+MIN_CONTRAST = 12.0     # ... and this much above the background (channel units)
+
+
+@dataclass(frozen=True)
+class Band:
+    segment: Segment    # near-straight part of the centre line, bottom point first
+    rows: int           # rows of centres the segment was fitted to
+    rms: float          # rms of those centres about it (px)
+    dist: float         # distance of the band from the image's bottom centre (px)
+    side: int           # +1 left of the bottom centre, -1 right
+
+
+def _fit(y: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, float]:
+    a = np.polyfit(y, x, 1)
+    return a, float(np.sqrt(np.mean((np.polyval(a, y) - x) ** 2)))
+
+
+def near_straight(y: np.ndarray, x: np.ndarray, tol: float, min_rows: int,
+                  ) -> tuple[int, np.ndarray, float] | None:
+    """Longest run of rows from the near end (``y`` descending) whose centres a straight line
+    fits within ``tol`` px everywhere: (rows, line x = a0 y + a1, rms) or None."""
+    n = len(y)
+    if n < min_rows:
+        return None
+    best = None
+    k = min_rows
+    while k <= n:
+        a, rms = _fit(y[:k], x[:k])
+        if np.max(np.abs(np.polyval(a, y[:k]) - x[:k])) > tol:
+            break
+        best = (k, a, rms)
+        k = k + max(1, k // 8)
+    if best is not None and best[0] < n:
+        # refine the end between the last good and the first bad length
+        lo, hi = best[0], min(n, k)
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            a, rms = _fit(y[:mid], x[:mid])
+            if np.max(np.abs(np.polyval(a, y[:mid]) - x[:mid])) <= tol:
+                lo, best = mid, (mid, a, rms)
+            else:
+                hi = mid
+    return best
+
+
+def bands(prep: Prepared, tol: float, min_contrast: float = MIN_CONTRAST) -> list[Band]:
+    """Candidate boundary segments: the near-straight part of every long thin band."""
+    marks = prep.marks
+    h, w = marks.shape
+    width, height = prep.image_size
+    bg = float(np.median(marks[::2, ::2]))
+    thr = max(bg + min_contrast, THRESHOLD_SHARE * prep.paint)
+    binary = (marks >= thr).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    cx, by = (width - 1) / 2.0, height - 1.0
+    min_rows = max(4, int(round(MIN_ROWS * h)))
+    out = []
+    for i in range(1, n):
+        x0, y0, bw, bh, area = (int(v) for v in st[i])
+        length = math.hypot(bw, bh)
+        if (max(bh, bw) < min_rows or area / max(length, 1.0) > MAX_BAND_WIDTH * width
+                or length * length < MIN_ELONGATION * area):
+            continue
+        if bh < 4:
+            continue
+        sub = lab[y0:y0 + bh, x0:x0 + bw] == i
+        wts = np.where(sub, marks[y0:y0 + bh, x0:x0 + bw] - bg, 0.0)
+        rs = wts.sum(axis=1)
+        cols = np.arange(bw, dtype=np.float64) + x0 + prep.x0
+        ok = rs > 0
+        # rows where the band is one run (a row cutting it twice, at a hairpin, is dropped)
+        runs = np.count_nonzero(np.diff(sub.astype(np.int8), axis=1) == 1, axis=1) + sub[:, 0]
+        ok &= runs == 1
+        # rows at the band's own width: not where it touches the ROI's side border
+        ok &= ~(sub[:, 0] & (x0 == 0)) & ~(sub[:, -1] & (x0 + bw == w))
+        ys = np.arange(bh, dtype=np.float64) + y0 + prep.y0
+        xs = (wts * cols[None, :]).sum(axis=1) / np.where(ok, rs, 1.0)
+        ys, xs = ys[ok][::-1], xs[ok][::-1]   # near (bottom) end first
+        if len(ys) < min_rows:
+            continue
+        got = near_straight(ys, xs, tol, min_rows)
+        if got is None:
+            continue
+        k, a, rms = got
+        yb, yt = ys[0], ys[k - 1]
+        seg = (float(np.polyval(a, yb)), float(yb), float(np.polyval(a, yt)), float(yt))
+        ang = math.degrees(math.atan2(seg[2] - seg[0], seg[1] - seg[3]))
+        if abs(ang) > MAX_ANGLE_DEG or yb - yt < min_rows:
+            continue
+        pts = np.column_stack([xs, ys])
+        d = np.hypot(pts[:, 0] - cx, pts[:, 1] - by)
+        j = int(np.argmin(d))
+        side = 1 if pts[j, 0] < cx else -1
+        out.append(Band(seg, k, rms, float(d[j]), side))
+    return out
+
+
+def _x_at(seg: Segment, y: float) -> float:
+    x1, y1, x2, y2 = seg
+    return x1 + (y - y1) * (x2 - x1) / (y2 - y1) if abs(y1 - y2) > 1e-9 else x1
+
+
+def _close(a: Segment, b: Segment, tol: float) -> bool:
+    """The two segments lie on about the same line where they overlap (px)."""
+    ya, yb = max(a[3], b[3]), min(a[1], b[1])
+    ys = (ya, yb) if yb > ya else (0.5 * (a[1] + a[3]), 0.5 * (b[1] + b[3]))
+    return all(abs(_x_at(a, y) - _x_at(b, y)) <= tol for y in ys)
+
+
+def ego_pair(cands: list[Band], prior: tuple[Segment | None, Segment | None] | None,
+             width: int, follow_px: float) -> tuple[Band | None, Band | None]:
+    """The nearest band on each side of the bottom centre; one continuing the previous frame's
+    boundary on that side (within ``follow_px``) is preferred."""
+    picks: list[Band | None] = []
+    for k, side in enumerate((1, -1)):
+        mine = sorted((c for c in cands if c.side == side), key=lambda c: c.dist)
+        pick = mine[0] if mine else None
+        if prior is not None and prior[k] is not None and mine:
+            cont = [c for c in mine if _close(c.segment, prior[k], follow_px)]
+            if cont:
+                pick = cont[0]
+        picks.append(pick)
+    left, right = picks
+    if left is not None and right is not None and _close(left.segment, right.segment, 2.0):
+        right = None
+    return left, right
+
+
+# --- the adaptive default (preset "auto") ---------------------------------------------------
+
+WIDE_MAX_WIDTH = 320    # images at most this wide: a small wide-angle RC camera (`wide` preset)
+CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green")
+POLARITY = {"dark": "dark on light"}
+RECHECK = 50            # frames between re-checks of the channel choice
+SWITCH = 1.5            # another channel must score this many times the current one
+
+
+@dataclass(frozen=True)
+class Adaptation:
+    """What the adaptive default chose for a run (reported per run)."""
+
+    profile: str          # base settings: "wide" (small wide-angle camera) or "kart"
+    channel: str
+    polarity: str         # "light on dark" | "dark on light"
+    roi: tuple[float, float]   # rows [top, bottom) as fractions of the height
+    frames: int
+    switches: int
+    scores: dict[str, float]   # last channel scores (total traced marking length, px)
+
+    def to_json(self) -> dict[str, object]:
+        return {"profile": self.profile, "channel": self.channel, "polarity": self.polarity,
+                "roi": list(self.roi), "frames": self.frames, "switches": self.switches,
+                "scores": {k: round(v, 1) for k, v in self.scores.items()}}
+
+    def line(self) -> str:
+        return (f"adaptive default: {self.profile} camera profile, channel {self.channel} "
+                f"({self.polarity}), ROI rows {self.roi[0]:.2f}-{self.roi[1]:.2f} of the "
+                f"height, {self.switches} channel switches over {self.frames} frames")
+
+
+def resolve_config(cfg: LaneConfig, width: int, height: int) -> tuple[LaneConfig, str]:
+    """The base settings for an ``auto`` config and a frame size: (config, profile name)."""
+    from dataclasses import replace
+
+    from lanefollow.config import load_config
+
+    if width <= WIDE_MAX_WIDTH:
+        base = load_config("wide")
+        return replace(base, auto=True, check_size=False, width=width, height=height), "wide"
+    return replace(cfg, width=width, height=height), "kart"
+
+
+class AdaptiveDetector:
+    """``LaneDetector``'s interface (``detect(image, prior)``) for ``cfg.auto``: resolves the
+    base settings from the first frame's size, then chooses the marking channel and polarity
+    per run (scored on the frames, re-checked every ``RECHECK`` frames)."""
+
+    def __init__(self, cfg: LaneConfig) -> None:
+        self.cfg_in = cfg
+        self.cfg: LaneConfig | None = None
+        self.profile = ""
+        self.channel = "white"
+        self.frames = 0
+        self.switches = 0
+        self.scores: dict[str, float] = {}
+        self._pre: dict[str, object] = {}
+        self._kart = None
+
+    # -- wide profile: traced bands ---------------------------------------------------------
+    def _prep(self, image: np.ndarray, channel: str) -> Prepared:
+        from lanefollow.preprocess import Preprocessor
+
+        pre = self._pre.get(channel)
+        if pre is None:
+            assert self.cfg is not None
+            pre = self._pre[channel] = Preprocessor(self.cfg, channel=channel)
+        return pre.run(image)  # type: ignore[attr-defined]
+
+    def _trace(self, image: np.ndarray, channel: str,
+               prior: tuple[Segment | None, Segment | None] | None,
+               ) -> tuple[Band | None, Band | None]:
+        assert self.cfg is not None
+        prep = self._prep(image, channel)
+        cands = bands(prep, self.cfg.straight_tol_px, self.cfg.ridge_min_contrast)
+        return ego_pair(cands, prior, prep.image_size[0], 0.06 * prep.image_size[0])
+
+    def _score(self, image: np.ndarray) -> dict[str, float]:
+        out = {}
+        for ch in CHANNELS:
+            pair = self._trace(image, ch, None)
+            out[ch] = float(sum(math.hypot(b.segment[2] - b.segment[0],
+                                           b.segment[3] - b.segment[1])
+                                for b in pair if b is not None))
+        return out
+
+    def detect(self, image: np.ndarray | None, prior: object | None = None) -> object:
+        from lanefollow.boundaries import LaneBoundaries, LaneDetector, check_image
+
+        bad = check_image(image)
+        if bad:
+            return LaneBoundaries(None, None, 0.0, bad)
+        assert image is not None
+        h, w = image.shape[:2]
+        if self.cfg is None or (w, h) != (self.cfg.width, self.cfg.height):
+            self.cfg, self.profile = resolve_config(self.cfg_in, w, h)
+            self._pre = {}
+            self.frames = 0
+            self._kart = None if self.profile == "wide" else LaneDetector(
+                _replace(self.cfg, auto=False))
+        self.frames += 1
+        if self._kart is not None:
+            # larger cameras: the kart settings as they are (their figures stay unchanged)
+            return self._kart.detect(image, prior)  # type: ignore[arg-type]
+        if self.frames == 1 or self.frames % RECHECK == 0:
+            self.scores = self._score(image)
+            best = max(self.scores, key=lambda k: self.scores[k])
+            if self.frames == 1:
+                self.channel = best
+            elif best != self.channel and self.scores[best] > SWITCH * self.scores.get(
+                    self.channel, 0.0):
+                self.channel = best
+                self.switches += 1
+        pr = None
+        if prior is not None:
+            pr = (getattr(prior, "left", None), getattr(prior, "right", None))
+        left, right = self._trace(image, self.channel, pr)
+        roi_h = max(1.0, (self.cfg.roi_bottom - self.cfg.roi_top) * h)
+        conf = [min(1.0, b.rows / (0.5 * roi_h)) for b in (left, right) if b is not None]
+        why = "; ".join(f"{nm}: " + ("none" if b is None else f"band on {b.rows} rows, "
+                                      f"rms {b.rms:.2f} px, {b.dist:.0f} px from the car")
+                        for nm, b in (("left", left), ("right", right)))
+        return LaneBoundaries(None if left is None else left.segment,
+                              None if right is None else right.segment,
+                              float(np.mean(conf)) * len(conf) / 2.0 if conf else 0.0,
+                              f"{self.channel}: {why}")
+
+    def adaptation(self) -> Adaptation:
+        cfg = self.cfg or self.cfg_in
+        ch = self.channel if self.profile == "wide" else cfg.channel
+        return Adaptation(self.profile or "unresolved", ch,
+                          POLARITY.get(ch, "light on dark"), (cfg.roi_top, cfg.roi_bottom),
+                          self.frames, self.switches, dict(self.scores))
+
+
+def _replace(cfg: LaneConfig, **kw: object) -> LaneConfig:
+    from dataclasses import replace
+
+    return replace(cfg, **kw)  # type: ignore[arg-type]

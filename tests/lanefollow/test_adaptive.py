@@ -1,0 +1,114 @@
+"""The adaptive default (preset ``auto``, issue 13): specular rejection, the colour/polarity
+channels, traced bands on exact synthetic tape, and the measured figure on the labelled real
+granite-tub frames (datasets/granite_labels, 33 frames of ../shared/data)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from lanefollow.adaptive import AdaptiveDetector, near_straight
+from lanefollow.boundaries import LaneDetector
+from lanefollow.config import LaneConfig, load_config
+from lanefollow.evaluate import evaluate, load_labels, mapd
+from lanefollow.geometry import render_lane_image
+from lanefollow.preprocess import specular_mask, to_channel
+from tests.conftest import dataset
+
+LABELS = Path(__file__).resolve().parents[2] / "datasets" / "granite_labels" / "labels.json"
+
+
+def _floor(w: int = 160, h: int = 120, level: int = 110, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.clip(rng.normal(level, 8, (h, w, 3)), 0, 255).astype(np.uint8)
+    return cv2.GaussianBlur(img, (3, 3), 0)
+
+
+def test_specular_mask_drops_compact_clipped_blobs_not_tape():
+    img = _floor()
+    cv2.line(img, (30, 119), (70, 50), (255, 255, 255), 6)   # clipped tape: a long band
+    cv2.circle(img, (120, 90), 3, (255, 255, 255), -1)       # reflected ceiling light
+    cv2.ellipse(img, (100, 70), (4, 2), 0, 0, 360, (252, 252, 252), -1)
+    mask = specular_mask(img, 160)
+    assert mask is not None
+    assert mask[90, 120] and mask[70, 100]
+    assert not mask[85, 50] and not mask[110, 35]   # on the tape
+
+
+def test_channels_make_each_tape_bright():
+    light = np.full((20, 20, 3), 200, np.uint8)
+    dark = light.copy()
+    dark[:, 8:12] = (40, 40, 40)          # black tape on a light floor
+    blue = light.copy()
+    blue[:, 8:12] = (220, 90, 40)         # BGR blue tape
+    green = light.copy()
+    green[:, 8:12] = (60, 200, 60)
+    for img, ch in ((dark, "dark"), (blue, "blue"), (green, "green")):
+        c = to_channel(img, ch).astype(int)
+        assert c[:, 10].mean() - c[:, 2].mean() >= 100, ch
+
+
+def test_near_straight_stops_at_the_bend():
+    y = np.arange(100, 40, -1, dtype=float)
+    x = np.where(y > 70, 0.5 * (100 - y), 15 + 0.02 * (70 - y) ** 2 + 0.5 * (70 - y))
+    rows, _, rms = near_straight(y, x, 1.0, 6)
+    assert 30 <= rows <= 40 and rms < 0.3   # straight for y 100..71 (30 rows), bends above
+
+
+@pytest.mark.parametrize("bright", [True, False])
+def test_auto_traces_tape_of_either_polarity(bright):
+    """Exact synthetic tape (light tape on a darker floor, and dark tape on a light floor) with
+    reflected lights: both boundaries within 1 px of the drawn centre lines."""
+    img = _floor(level=90 if bright else 190)
+    tape = (235, 235, 235) if bright else (30, 30, 30)
+    left, right = (20.0, 119.0, 60.0, 60.0), (140.0, 119.0, 100.0, 60.0)
+    for x1, y1, x2, y2 in (left, right):
+        cv2.line(img, (int(x1 * 16), int(y1 * 16)), (int(x2 * 16), int(y2 * 16)), tape, 6,
+                 cv2.LINE_AA, shift=4)
+    for c in ((80, 100), (60, 80), (110, 75)):
+        cv2.circle(img, c, 2, (255, 255, 255), -1)
+    det = LaneDetector(load_config("auto"))
+    b = det.detect(img)
+    a = det.adaptive.adaptation()
+    assert a.profile == "wide" and a.channel == ("white" if bright else "dark")
+    assert b.left is not None and b.right is not None
+    assert mapd(left, b.left) < 1.0 and mapd(right, b.right) < 1.0
+
+
+def test_auto_on_a_larger_camera_is_the_kart_default():
+    """Above 320 px the adaptive default is the LaneConfig defaults unchanged (their rendered
+    UTrack / circuit figures stand)."""
+    cfg = LaneConfig()
+    img = render_lane_image(cfg, 10.0, 2.0, noise=3, seed=1)
+    auto = LaneDetector(load_config("auto")).detect(img)
+    plain = LaneDetector(cfg).detect(img)
+    assert auto.to_json() == plain.to_json() and auto.count == 2
+
+
+def test_adaptation_is_reported():
+    det = AdaptiveDetector(load_config("auto"))
+    det.detect(_floor())
+    line = det.adaptation().line()
+    assert "wide camera profile" in line and "channel" in line and "ROI rows" in line
+
+
+def test_granite_labels_with_the_default():
+    """The labelled granite frames (datasets/granite_labels/README.md) with default settings.
+    Measured (deterministic, one pass over the 33 frames): TP 14, FP 1, FN 18: precision 0.93,
+    recall 0.44, F1 0.596, MAPD 0.70 px (median 0.40). The issue's target is F1 >= 0.90: NOT met;
+    this guards the measured figure. Tub 10 was used while developing (F1 0.625), tubs 34/35
+    are held out (0.625, 0.533)."""
+    dataset("donkeycar_tub_indoor_granite")
+    entries, base = load_labels(LABELS)
+    assert len(entries) == 33
+    det = LaneDetector(load_config("auto"))
+    dets = {e["file"]: det.detect(cv2.imread(str(base / e["file"]))).to_json()
+            for e in entries}
+    r = evaluate(entries, dets, threshold=5.0)
+    print(r.table())
+    assert r.images.f1 >= 0.55 and r.images.precision >= 0.85
+    vals = r.mapd["left"] + r.mapd["right"]
+    assert np.median(vals) <= 0.6
