@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vo.errors import VOError
 from vo.fileio import atomic_write_text
@@ -48,51 +49,34 @@ def _checked_rotations(R: np.ndarray, path: str | Path | None) -> np.ndarray:
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N×3×3) from quaternions (N×4) in ``qx qy qz qw`` order."""
+    """Rotation matrices (N×3×3) from quaternions (N×4) in ``qx qy qz qw`` order (normalised
+    first; ``scipy.spatial.transform.Rotation``)."""
     q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
-    n = np.linalg.norm(q, axis=1, keepdims=True)
-    if np.any(n < 1e-12) or not np.all(np.isfinite(q)):
+    if not np.all(np.isfinite(q)) or np.any(np.linalg.norm(q, axis=1) < 1e-12):
         raise VOError("quaternion of zero length or not finite")
-    x, y, z, w = (q / n).T
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - z * w)
-    R[:, 0, 2] = 2 * (x * z + y * w)
-    R[:, 1, 0] = 2 * (x * y + z * w)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - x * w)
-    R[:, 2, 0] = 2 * (x * z - y * w)
-    R[:, 2, 1] = 2 * (y * z + x * w)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    if len(q) == 0:
+        return np.zeros((0, 3, 3))
+    return Rotation.from_quat(q).as_matrix().reshape(-1, 3, 3)
 
 
 def rot_to_quat(R: np.ndarray) -> np.ndarray:
     """Quaternions (N×4, ``qx qy qz qw``, qw ≥ 0) from rotation matrices (N×3×3)."""
     R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
-    out = np.empty((len(R), 4))
-    for i, m in enumerate(R):
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            w = 0.25 * s
-            x, y, z = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            x = 0.25 * s
-            w, y, z = (m[2, 1] - m[1, 2]) / s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            y = 0.25 * s
-            w, x, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, (m[1, 2] + m[2, 1]) / s
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            z = 0.25 * s
-            w, x, y = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s
-        q = np.array([x, y, z, w])
-        q /= np.linalg.norm(q)
-        out[i] = -q if q[3] < 0 else q
-    return out
+    if len(R) == 0:
+        return np.zeros((0, 4))
+    q = Rotation.from_matrix(R).as_quat().reshape(-1, 4)
+    return np.where(q[:, 3:4] < 0, -q, q)
+
+
+def slerp_rotations(R0: np.ndarray, R1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Row-wise spherical interpolation between rotations ``R0[i]`` and ``R1[i]`` (N×3×3) at
+    fractions ``u[i]``, along the shortest arc: ``R0 exp(u log(R0^T R1))``, the formula of
+    ``scipy.spatial.transform.Slerp``, here for N independent pairs at once."""
+    r0 = Rotation.from_matrix(np.asarray(R0, dtype=np.float64).reshape(-1, 3, 3))
+    r1 = Rotation.from_matrix(np.asarray(R1, dtype=np.float64).reshape(-1, 3, 3))
+    step = (r0.inv() * r1).as_rotvec().reshape(-1, 3)       # angle in [0, pi]: shortest arc
+    u = np.asarray(u, dtype=np.float64).reshape(-1, 1)
+    return (r0 * Rotation.from_rotvec(step * u)).as_matrix().reshape(-1, 3, 3)
 
 
 @dataclass(frozen=True)
@@ -133,7 +117,7 @@ class Trajectory:
         """Poses at ``times``: interpolated (linear position, slerp rotation) between the two
         samples around each time when they are at most ``max_gap`` s apart, else the nearest
         sample if it is within ``max_dt`` s. Returns the poses that could be found and a mask
-        over ``times`` saying which. Quaternion signs are made consistent before slerp.
+        over ``times`` saying which. Slerp takes the shortest arc (:func:`slerp_rotations`).
         """
         return interpolate_poses(self, times, max_gap=max_gap, max_dt=max_dt)
 
@@ -289,21 +273,6 @@ def associate(a: Trajectory | np.ndarray, b: Trajectory | np.ndarray, max_dt: fl
     return out[:, 0], out[:, 1]
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Row-wise slerp between unit quaternions (N×4, scalar last), shortest arc."""
-    dot = np.sum(q0 * q1, axis=1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    small = theta < 1e-8
-    s = np.sin(theta)
-    s_safe = np.where(small, 1.0, s)
-    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / s_safe)
-    w1 = np.where(small, u, np.sin(u * theta) / s_safe)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
 def interpolate_poses(traj: Trajectory, times: np.ndarray, max_gap: float = 0.1,
                       max_dt: float = 0.02) -> tuple[Trajectory, np.ndarray]:
     """See :meth:`Trajectory.interpolate`."""
@@ -314,7 +283,6 @@ def interpolate_poses(traj: Trajectory, times: np.ndarray, max_gap: float = 0.1,
     order = np.argsort(traj.timestamps, kind="stable")
     ts = traj.timestamps[order]
     P = traj.poses[order]
-    q = rot_to_quat(P[:, :3, :3])
     hi = np.searchsorted(ts, t, side="left")
     lo = hi - 1
     out = np.tile(np.eye(4), (len(t), 1, 1))
@@ -330,8 +298,7 @@ def interpolate_poses(traj: Trajectory, times: np.ndarray, max_gap: float = 0.1,
         idx = np.nonzero(br)[0][ok]
         l, h, gap = l[ok], h[ok], gap[ok]
         u = (t[idx] - ts[l]) / np.where(gap > 0, gap, 1.0)
-        qi = _slerp(q[l], q[h], u)
-        out[idx, :3, :3] = quat_to_rot(qi)
+        out[idx, :3, :3] = slerp_rotations(P[l, :3, :3], P[h, :3, :3], u)
         out[idx, :3, 3] = (1 - u)[:, None] * P[l, :3, 3] + u[:, None] * P[h, :3, 3]
         mask[idx] = True
     rest = np.nonzero(~mask)[0]
