@@ -1,6 +1,6 @@
 """ms per 3-camera lane decision at 848x480 against the bare OpenCV primitives, same run.
 
-    /work/venv/bin/python bench/lane_bench.py [--frames N] [--recording REC]
+    .venv/bin/python bench/lane_bench.py [--frames N] [--recording REC]
 
 Baseline: what the seed pipeline costs on ONE full 848x480 frame (grey, CLAHE, Gaussian blur,
 dilation, Canny, standard Hough). Ours: the whole decision (centre camera: crop to the ROI,

@@ -10,7 +10,7 @@ of, measured in the same run:
 The naive loop (SIFT 3000 features, brute-force knn of every pair) is timed as the reference
 the budget is about. ATE (Sim(3)) is printed so speed is compared at equal accuracy.
 
-    /work/venv/bin/python bench/vo_bench.py [--frames 51] [--variants sift+bf,orb+klt]
+    .venv/bin/python bench/vo_bench.py [--frames 51] [--variants sift+bf,orb+klt]
 """
 
 from __future__ import annotations
