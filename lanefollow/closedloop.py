@@ -1,0 +1,485 @@
+"""Closed-loop simulation: the production controller drives the simulated kart on a virtual bus.
+
+Every camera frame is rendered from the synthetic world (``vo.sim.live``) at the kart's pose;
+the same :class:`lanefollow.controller.Controller` as on the kart (grabbers with latest-frame
+slots, lane pipeline, limits, CAN sender, watchdog) sends its frames on a python-can virtual
+bus to :class:`lanefollow.sim.SimEcu`, which drives :class:`lanefollow.sim.KartModel`. The
+simulation clock is separate from wall time: events (camera frames, control ticks, watchdog,
+ECU) run in a fixed order at exact times, so a run is deterministic and as fast as the CPU
+allows. A bus monitor logs every frame with its simulation time.
+
+Latency is the real compute cost: the wall time from handing the newest frames to perception
+until the command set is on the bus (the frames are captured at the tick's instant in
+simulation). A tick whose compute took longer than the control period would have been dropped
+on the kart and is counted in ``dropped_ticks``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import re
+import time
+from collections import Counter
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lanefollow import LaneError
+from lanefollow.can import CanLink, KartCodec, open_bus
+from lanefollow.config import LaneConfig, load_config
+from lanefollow.controller import ENGAGED, HALTED, Controller, percentile
+from lanefollow.drive_config import DriveConfig
+from lanefollow.evaluate import ideal_steer
+from lanefollow.parts import Grabber
+from lanefollow.sim import FaultyBus, KartModel, KartParams, KartState, SimEcu
+
+log = logging.getLogger(__name__)
+
+FAULT_KINDS = ("stall", "deadbus", "heartbeat", "estop", "perception", "blind")
+_FAULT = re.compile(r"^(?P<kind>[a-z]+)(?::(?P<cam>[a-z]+))?@(?P<t>[0-9.]+)(?:\+(?P<d>[0-9.]+))?$")
+_IDS = itertools.count()
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    t: float                       # simulation time it starts (s)
+    duration: float = math.inf     # s
+    camera: str = "centre"
+
+    def active(self, t: float) -> bool:
+        return self.t <= t < self.t + self.duration
+
+
+def parse_fault(spec: str) -> Fault:
+    """``KIND[:CAMERA]@T[+DURATION]``: ``stall:left@5``, ``deadbus@5+0.5``, ``heartbeat@5``,
+    ``estop@5``, ``perception@5``, ``blind:centre@5+1`` (times in simulated seconds)."""
+    m = _FAULT.match(spec.strip())
+    if m is None or m.group("kind") not in FAULT_KINDS:
+        raise LaneError(f"bad fault spec {spec!r}: expected KIND[:CAMERA]@T[+DURATION] with KIND "
+                        f"one of {', '.join(FAULT_KINDS)}, e.g. stall:centre@5 or blind:centre@4+1")
+    cam = m.group("cam") or "centre"
+    if cam not in ("centre", "left", "right"):
+        raise LaneError(f"bad camera {cam!r} in fault spec {spec!r} (centre, left, right)")
+    try:
+        t = float(m.group("t"))
+        d = float(m.group("d")) if m.group("d") else math.inf
+    except ValueError:
+        raise LaneError(f"bad time in fault spec {spec!r}") from None
+    if d <= 0:
+        raise LaneError(f"fault duration must be positive in {spec!r}")
+    return Fault(m.group("kind"), t, d, cam)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    track: str = "utrack"
+    laps: float = 1.0
+    direction: str = "ccw"
+    seed: int = 1
+    start_offset_m: float = 0.0        # + = right of the lane centre
+    start_heading_deg: float = 0.0     # + = pointing right of the lane direction
+    start_s: float = 0.0               # centre-line arc length of the start
+    steer_method: str = "intercept"
+    width: int = 848                   # centre camera size (the side cameras scale with it)
+    height: int = 480
+    nuisances: str = "default"
+    fps: float = 30.0
+    engage_at_s: float = 0.2
+    max_time_s: float | None = None    # default: 3x a lap at cruise speed per lap
+    faults: tuple[Fault, ...] = ()
+    stop_after_halt_s: float = 0.5     # end the run this long after the kart stands still
+    render: bool = True                # False: 8x8 grey frames (for a scripted perception)
+    kart: KartParams = field(default_factory=KartParams)
+
+
+@dataclass
+class SimResult:
+    report: dict[str, Any]
+    series: dict[str, np.ndarray]      # per control tick
+    transitions: list[Any]
+    bus_log: list[tuple[float, str, dict[str, float]]]
+    ecu_events: list[tuple[float, str]]
+    kart_log: dict[str, np.ndarray]    # per ECU step: t, throttle, brake (what the actuators do)
+
+
+def _lane_setup(opts: SimOptions, lane_cfg: LaneConfig | None) -> LaneConfig:
+    base = lane_cfg or load_config("kart")
+    return replace(base, width=opts.width, height=opts.height, steer_method=opts.steer_method)
+
+
+class _Truth:
+    """Ground truth of the kart's pose against the ego lane."""
+
+    def __init__(self, track: Any, sigma: int, lane: int, p: KartParams) -> None:
+        self.track, self.sigma, self.lane, self.p = track, sigma, lane, p
+
+    def lateral(self, x: float, y: float, yaw: float) -> tuple[float, float, float, float]:
+        """(offset m + = right, heading error rad + = right, lane curvature + = bends right, s)."""
+        tr = self.track
+        s, d = tr.nearest_s(np.array([[x, y]]))
+        s, d = float(s[0]), float(d[0])
+        dc = float(tr.lane_centre_d(s, self.lane))
+        off = self.sigma * (dc - d)
+        lane_heading = float(tr.heading_at(s)) + (math.pi if self.sigma < 0 else 0.0)
+        err = math.atan2(math.sin(lane_heading - yaw), math.cos(lane_heading - yaw))
+        k = float(tr.curvature_at(s))
+        k_lane = -self.sigma * k / max(1 - k * dc, 1e-3)
+        return off, err, k_lane, s
+
+    def tyres_over(self, x: float, y: float, yaw: float) -> bool:
+        """A tyre touches a boundary line (its outer edge past the paint's inner edge)."""
+        p, tr = self.p, self.track
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        pts = []
+        for ax in (0.0, p.wheelbase_m):
+            for side in (1.0, -1.0):
+                bx, by = ax, side * p.half_track_m
+                pts.append((x + c * bx - s_ * by, y + s_ * bx + c * by))
+        s, d = tr.nearest_s(np.array(pts))
+        dc = tr.lane_centre_d(s, self.lane)
+        half = tr.lane_width_at(s) / 2 - tr.line_width / 2
+        return bool(np.any(np.abs(d - dc) + p.tyre_width_m / 2 > half))
+
+
+class _Blind:
+    """The rig's cameras and track without the rendered world (``render=False`` runs)."""
+
+    def __init__(self, opts: SimOptions) -> None:
+        from vo.sim.rig import make_rig
+        from vo.sim.track import load_track
+
+        self.track = load_track(opts.track)
+        self.rig = make_rig("kart", ("centre", "left", "right"), opts.width, opts.height)
+        self.names = [c.name for c in self.rig]
+
+    def camera(self, name: str) -> Any:
+        return next(c.camera for c in self.rig if c.name == name)
+
+    def pose(self, x: float, y: float, yaw: float, tick: int) -> None:
+        return None
+
+
+def start_state(track: Any, opts: SimOptions) -> KartState:
+    sigma = 1 if opts.direction == "ccw" else -1
+    s0 = opts.start_s
+    dc = float(track.lane_centre_d(s0, track.ego_lane))
+    xy = track.point(np.array([s0]), np.array([dc - sigma * opts.start_offset_m]))[0]
+    lane_heading = float(track.heading_at(s0)) + (math.pi if sigma < 0 else 0.0)
+    return KartState(float(xy[0]), float(xy[1]), lane_heading - math.radians(
+        opts.start_heading_deg))
+
+
+def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
+                    lane_cfg: LaneConfig | None = None, show_progress: bool = False,
+                    rig: Any = None, perception: Any = None) -> SimResult:
+    """One closed-loop run; see the module docstring. ``rig`` (a :class:`vo.sim.live.LiveRig`)
+    may be passed to reuse its precomputed world between runs; ``perception`` (a callable
+    ``(centre, left, right) -> decision``) replaces the lane pipeline (controller tests)."""
+    from lanefollow.pipeline import LanePipeline
+    from vo.sim.live import LiveRig
+
+    if opts.direction not in ("ccw", "cw"):
+        raise LaneError(f"direction must be ccw or cw, got {opts.direction!r}")
+    if opts.steer_method not in ("intercept", "vanishing"):
+        raise LaneError(f"steer method must be intercept or vanishing, got {opts.steer_method!r}")
+    dcfg = drive_cfg or DriveConfig(rate_hz=opts.fps)
+    lcfg = _lane_setup(opts, lane_cfg)
+    if rig is None and not opts.render:
+        rig = _Blind(opts)
+    elif rig is None:
+        rig = LiveRig(opts.track, opts.seed, opts.nuisances, width=opts.width,
+                      height=opts.height, fps=opts.fps)
+    track = rig.track
+    sigma = 1 if opts.direction == "ccw" else -1
+    truth = _Truth(track, sigma, track.ego_lane, opts.kart)
+    lap_len = track.length
+
+    def inward(x: float, y: float) -> tuple[float, float]:
+        s, _ = track.nearest_s(np.array([[x, y]]))
+        th = float(track.heading_at(s[0]))
+        return -math.sin(th), math.cos(th)   # +d: towards lane 1, the inside of the oval
+
+    kart = KartModel(opts.kart, start_state(track, opts), inward)
+    chan = f"kartvo-sim-{next(_IDS)}-{id(opts)}"
+    ctrl_bus = FaultyBus(open_bus(f"virtual:{chan}"))
+    ecu_bus, mon_bus, remote_bus = (open_bus(f"virtual:{chan}") for _ in range(3))
+    ecu = SimEcu(ecu_bus, kart, opts.kart.actuation_delay_s)
+    monitor = CanLink(mon_bus, KartCodec())
+    remote = CanLink(remote_bus, KartCodec())
+    link = CanLink(ctrl_bus, KartCodec())
+
+    t_now = [0.0]
+
+    def clock() -> float:
+        return t_now[0]
+
+    images: dict[str, np.ndarray | None] = {}
+    blank = np.full((8, 8, 3), 128, np.uint8)
+    faults = list(opts.faults)
+
+    def source(name: str):
+        def read() -> np.ndarray | None:
+            if any(f.kind == "stall" and f.camera == name and f.active(t_now[0]) for f in faults):
+                return None
+            return images.get(name)
+        return read
+
+    grabbers = {n: Grabber(n, source(n), clock) for n in rig.names}
+    pipe = perception or LanePipeline(lcfg, rig.camera("centre")).decide
+
+    def decide(c: Any, left: Any, right: Any) -> Any:
+        if any(f.kind == "perception" and f.active(t_now[0]) for f in faults):
+            raise RuntimeError("simulated perception failure")
+        return pipe(c, left, right)
+
+    ctl = Controller(decide, grabbers, link, dcfg, clock)
+    cruise = opts.kart.speed_per_throttle * lcfg.throttle_turn
+    max_time = opts.max_time_s or (opts.laps * lap_len / max(cruise, 0.3) * 1.5 + 5.0)
+
+    bus_log: list[tuple[float, str, dict[str, float]]] = []
+
+    def watch() -> None:
+        for name, sig in monitor.poll():
+            bus_log.append((t_now[0], name, sig))
+
+    # periodic schedules in integer microseconds
+    us = 1_000_000
+    sched = {"ecu": (0, us // 100), "frame": (0, None), "wd": (0, round(us / dcfg.watchdog_hz))}
+    k_frame = 0
+    nxt = {"ecu": 0, "frame": 0, "wd": 0}
+    fault_edges = sorted({round(f.t * us) for f in faults}
+                         | {round((f.t + f.duration) * us) for f in faults
+                            if math.isfinite(f.duration)})
+    engage_us = round(opts.engage_at_s * us)
+    engaged_once = False
+    truth_rows: list[tuple[float, ...]] = []
+    ecu_rows: list[tuple[float, float, float]] = []
+    progress_s = 0.0
+    s_prev = None
+    lap_time = math.nan
+    laps_done = 0
+    stopped_since: float | None = None
+    estop_sent = False
+    off_now = False
+    off_events = 0
+    w0 = time.perf_counter()
+    t_prev_us = 0
+    bar = None
+    if show_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(max_time), desc="closed loop", unit="sim s", disable=None,
+                   leave=False)
+    try:
+        while True:
+            t_us = min(nxt.values())
+            for e in fault_edges:
+                if t_prev_us < e <= t_us:
+                    t_us = e
+                    break
+            if t_prev_us < engage_us <= t_us:
+                t_us = engage_us
+            kart.step((t_us - t_prev_us) / us)
+            t_prev_us = t_us
+            t = t_us / us
+            t_now[0] = t
+            ctrl_bus.dead = any(f.kind == "deadbus" and f.active(t) for f in faults)
+            ecu.heartbeat_alive = not any(f.kind == "heartbeat" and f.active(t) for f in faults)
+            if not estop_sent and any(f.kind == "estop" and f.active(t) for f in faults):
+                estop_sent = True
+                fid_data = remote.codec.encode("ESTOP", {"ESTOP": 1, "SOURCE": 1})
+                remote.send([fid_data])
+                bus_log.append((t, "ESTOP", {"ESTOP": 1.0, "SOURCE": 1.0}))
+            if t_us == engage_us and not engaged_once:
+                engaged_once = True
+                ctl.engage("operator engage (simulation start)")
+            if nxt["ecu"] == t_us:
+                ecu.step(t)
+                ecu_rows.append((t, kart.throttle, kart.brake))
+                watch()
+                nxt["ecu"] += sched["ecu"][1]
+            if nxt["frame"] == t_us:
+                st = kart.s
+                body = rig.pose(st.x, st.y, st.yaw, k_frame)
+                for n in rig.names:
+                    img = rig.render(n, body, k_frame) if opts.render else blank
+                    if n == "centre" and any(f.kind == "blind" and f.active(t) for f in faults):
+                        img = np.full_like(img, 255)  # sun glare blinds the camera
+                    images[n] = img
+                for g in grabbers.values():
+                    g.run()
+                rec = ctl.tick()
+                watch()
+                off, err, k_lane, s = truth.lateral(st.x, st.y, st.yaw)
+                over = truth.tyres_over(st.x, st.y, st.yaw)
+                if over and not off_now:
+                    off_events += 1
+                off_now = over
+                if s_prev is not None:
+                    ds = (s - s_prev + lap_len / 2) % lap_len - lap_len / 2
+                    progress_s += sigma * ds
+                s_prev = s
+                if progress_s >= (laps_done + 1) * lap_len:
+                    laps_done += 1
+                    if laps_done == 1:
+                        lap_time = t - opts.engage_at_s
+                truth_rows.append((t, off, err, k_lane, st.v, st.x, st.y, st.yaw, float(over),
+                                   rec.steer, rec.throttle, rec.brake, rec.latency_ms,
+                                   rec.compute_ms, float(rec.new_frame)))
+                k_frame += 1
+                nxt["frame"] = round(k_frame * us / opts.fps)
+                if bar is not None and k_frame % round(opts.fps) == 0:
+                    bar.update(1)
+            if nxt["wd"] == t_us:
+                ctl.watchdog()
+                watch()
+                nxt["wd"] += sched["wd"][1]
+            if laps_done >= opts.laps or t >= max_time:
+                break
+            if ctl.state != ENGAGED and engaged_once and kart.s.v <= 1e-3:
+                stopped_since = t if stopped_since is None else stopped_since
+                if t - stopped_since >= opts.stop_after_halt_s:
+                    break
+            else:
+                stopped_since = None
+    finally:
+        if bar is not None:
+            bar.close()
+        for lk in (link, monitor, remote, ecu.link):
+            lk.close()
+    wall = time.perf_counter() - w0
+    return _result(opts, dcfg, lcfg, ctl, truth_rows, ecu_rows, bus_log, ecu.events, off_events,
+                   laps_done, lap_time, wall, link)
+
+
+def _result(opts: SimOptions, dcfg: DriveConfig, lcfg: LaneConfig, ctl: Controller,
+            rows: list, ecu_rows: list, bus_log: list, ecu_events: list, off_events: int,
+            laps_done: int, lap_time: float, wall: float, link: CanLink) -> SimResult:
+    cols = ("t", "offset_m", "heading_err_rad", "curvature", "speed", "x", "y", "yaw",
+            "off_track", "steer", "throttle", "brake", "latency_ms", "compute_ms", "new_frame")
+    a = np.array(rows, dtype=np.float64).reshape(-1, len(cols))
+    series = {c: a[:, i] for i, c in enumerate(cols)}
+    series["ideal"] = ideal_steer(series["curvature"], opts.kart.wheelbase_m,
+                                  opts.kart.max_wheel_deg)
+    ticks = ctl.ticks
+    series["source"] = np.array([r.source for r in ticks])
+    series["state"] = np.array([r.state for r in ticks])
+    eng = np.array([r.state == ENGAGED for r in ticks], bool)
+    after = series["t"] >= opts.engage_at_s
+    dev = np.abs(series["offset_m"][after]) * 100.0
+    lat = series["latency_ms"][eng] if eng.any() else np.array([])
+    comp = series["compute_ms"][eng] if eng.any() else np.array([])
+    period_ms = 1e3 / dcfg.rate_hz
+    e = np.array(ecu_rows, dtype=np.float64).reshape(-1, 3)
+    report: dict[str, Any] = {
+        "mae_deviation_cm": round(float(dev.mean()), 3) if len(dev) else math.nan,
+        "max_deviation_cm": round(float(dev.max()), 3) if len(dev) else math.nan,
+        "off_track_events": int(off_events),
+        "laps_completed": int(laps_done),
+        "lap_time_s": round(float(lap_time), 3) if math.isfinite(lap_time) else None,
+        "dropped_ticks": int(np.sum(comp > period_ms)),
+        "latency_ms_p50": round(percentile(lat, 50), 3),
+        "latency_ms_p99": round(percentile(lat, 99), 3),
+        "steer_method": opts.steer_method,
+        "track": opts.track, "direction": opts.direction, "seed": opts.seed,
+        "laps": opts.laps, "image_size": [opts.width, opts.height], "nuisances": opts.nuisances,
+        "start_offset_cm": round(opts.start_offset_m * 100, 2),
+        "start_heading_deg": opts.start_heading_deg,
+        "rate_hz": dcfg.rate_hz,
+        "sim_time_s": round(float(series["t"][-1]) if len(a) else 0.0, 3),
+        "wall_time_s": round(wall, 2),
+        "ticks": len(ticks),
+        "repeated_frames": int(ctl.repeated_frames),
+        "compute_ms_p50": round(percentile(comp, 50), 3),
+        "compute_ms_p99": round(percentile(comp, 99), 3),
+        "steer_vs_ideal_mae": round(float(np.mean(np.abs(series["steer"][eng]
+                                                         - series["ideal"][eng]))), 4)
+        if eng.any() else math.nan,
+        "decision_sources": dict(Counter(series["source"].tolist())),
+        "final_state": ctl.state,
+        "transitions": [{"t": round(x.t, 4), "from": x.old, "to": x.new, "cause": x.cause}
+                        for x in ctl.transitions],
+        "events": [{"t": round(t, 4), "what": w} for t, w in ctl.events],
+        "ecu_events": [{"t": round(t, 4), "what": w} for t, w in ecu_events],
+        "can": link.stats.to_dict(),
+        "faults": [_fault_report(f, bus_log, e, ctl) for f in opts.faults],
+        "kart": opts.kart.to_dict(), "drive": dcfg.to_dict(),
+    }
+    kart_log = {"t": e[:, 0], "throttle": e[:, 1], "brake": e[:, 2]}
+    return SimResult(report, series, list(ctl.transitions), bus_log, ecu_events, kart_log)
+
+
+def halt_on_bus(bus_log: list, t0: float) -> float | None:
+    """Simulation time of the first command set at or after ``t0`` with ENABLE, throttle 0 and
+    brake > 0 on the bus (ACCEL_CMD then BRAKE_CMD of the same set)."""
+    accel_zero_t = None
+    for t, name, sig in bus_log:
+        if t < t0 - 1e-9:
+            continue
+        if name == "ACCEL_CMD":
+            accel_zero_t = t if (sig["ACCEL_CMD"] == 0 and sig["ENABLE"] >= 1) else None
+        elif name == "BRAKE_CMD" and accel_zero_t is not None and sig["BRAKE_CMD"] > 0 \
+                and sig["ENABLE"] >= 1:
+            return t
+    return None
+
+
+def _fault_report(f: Fault, bus_log: list, ecu: np.ndarray, ctl: Controller) -> dict[str, Any]:
+    th = halt_on_bus(bus_log, f.t)
+    halt_tr = next((x for x in ctl.transitions if x.new == HALTED and x.t >= f.t - 1e-9), None)
+    k = np.nonzero((ecu[:, 0] >= f.t - 1e-9) & (ecu[:, 1] == 0) & (ecu[:, 2] > 0))[0] \
+        if len(ecu) else []
+    return {"kind": f.kind, "camera": f.camera, "t": f.t,
+            "duration": f.duration if math.isfinite(f.duration) else None,
+            "halt_on_bus_ms": None if th is None else round((th - f.t) * 1e3, 3),
+            "actuators_braking_ms": None if len(k) == 0 else round((ecu[k[0], 0] - f.t) * 1e3,
+                                                                   3),
+            "halt_cause": None if halt_tr is None else halt_tr.cause,
+            "halt_t": None if halt_tr is None else round(halt_tr.t, 4)}
+
+
+def plot_report(res: SimResult, out: Path) -> Path:
+    """Steer vs the bicycle model's ideal steer, lateral deviation, decision sources, latency."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s, r = res.series, res.report
+    fig, ax = plt.subplots(4, 1, figsize=(11, 11), sharex=False)
+    t = s["t"]
+    ax[0].plot(t, s["steer"], lw=0.8, label="sent steer")
+    ax[0].plot(t, s["ideal"], lw=0.8, label="ideal (bicycle model)")
+    ax[0].set_ylabel("steer (+ right)")
+    ax[0].legend(loc="upper right")
+    ax[0].set_title(f"closed loop {r['track']} {r['direction']}, {r['steer_method']} steer: MAE "
+                    f"{r['mae_deviation_cm']} cm, max {r['max_deviation_cm']} cm, off-track "
+                    f"{r['off_track_events']}")
+    ax[1].plot(t, s["offset_m"] * 100, lw=0.8, color="k")
+    ax[1].axhline(0, color="grey", lw=0.5)
+    ax[1].set_ylabel("lateral offset cm (+ right)")
+    srcs = sorted(set(s["source"].tolist()))
+    for i, name in enumerate(srcs):
+        m = s["source"] == name
+        ax[2].scatter(t[m], np.full(m.sum(), i), s=3, label=name)
+    ax[2].set_yticks(range(len(srcs)), srcs)
+    ax[2].set_ylabel("decision source")
+    ax[2].set_xlabel("simulation time (s)")
+    lat = s["latency_ms"][np.isfinite(s["latency_ms"])]
+    ax[3].hist(lat, bins=60, color="tab:purple")
+    ax[3].axvline(r["latency_ms_p99"], color="r", lw=1, label=f"p99 {r['latency_ms_p99']} ms")
+    ax[3].set_xlabel("camera-to-CAN latency (ms, compute)")
+    ax[3].legend()
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    tmp.replace(out)
+    return out

@@ -1,0 +1,88 @@
+"""Settings of the production controller and the closed-loop kart (the ``[drive]`` section).
+
+One frozen dataclass. Timing defaults are set so that every fault the watchdog watches for ends
+in throttle 0 + brake within 100 ms (the issue's requirement): the watchdog runs at 100 Hz, a
+camera counts as stalled after two frame periods at 30 frames/s plus a few ms of jitter, the ECU
+heartbeat (50 Hz) as lost after three periods, and the ECU brakes by itself when no command
+arrived for two command periods plus margin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from lanefollow import LaneError
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    # --- loop rates ------------------------------------------------------------------------
+    rate_hz: float = 30.0               # seed study: processing ran at 30 FPS; the CAN sender
+    #                                     runs at this same rate (the seed traced its
+    #                                     oscillations to sending slower/faster than processing)
+    watchdog_hz: float = 100.0          # watchdog checks (10 ms: halts well inside 100 ms)
+    # --- watchdog ----------------------------------------------------------------------------
+    camera_stall_s: float = 0.070       # two frame periods at 30 fps (66.7 ms) + jitter margin
+    no_steer_s: float = 1.5             # no valid steer this long -> halt; longer than the 1 s
+    #                                     centre-camera outage the off-track module must bridge
+    #                                     (the fusion's hold-then-stop acts first: 5 frames)
+    heartbeat_timeout_s: float = 0.060  # three ECU heartbeat periods (50 Hz)
+    require_heartbeat: bool = True      # engaging needs a live ECU heartbeat
+    halt_brake: float = 0.6             # brake ratio while halted
+    # --- actuation limits ----------------------------------------------------------------------
+    max_wheel_deg: float = 25.0         # wheel angle at |steer| = 1 (vo.sim's bicycle steer)
+    steer_rate_per_s: float = 6.0       # |d steer / dt| limit in steer units (150 deg/s of wheel
+    #                                     angle: below a standard RC servo's ~300 deg/s)
+    max_throttle: float = 0.5           # never command more than this
+    # --- recording -----------------------------------------------------------------------------
+    record_queue: int = 8               # bounded queue to the recorder (frame sets); drops counted
+    record_flush_s: float = 0.5         # CSV flushed + fsynced this often: a crash loses < 1 s
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "watchdog_hz", "camera_stall_s", "no_steer_s",
+                     "heartbeat_timeout_s", "max_wheel_deg", "steer_rate_per_s",
+                     "record_flush_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise LaneError(f"drive setting {name} must be a positive number, got {v!r}")
+        for name in ("halt_brake", "max_throttle"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise LaneError(f"drive setting {name} must be in [0, 1], got {v!r}")
+        if self.record_queue < 1:
+            raise LaneError("drive setting record_queue must be >= 1")
+        if self.watchdog_hz < self.rate_hz:
+            raise LaneError("watchdog_hz must be at least rate_hz")
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def max_wheel_rad(self) -> float:
+        return math.radians(self.max_wheel_deg)
+
+    @property
+    def rotation_rate_rad_s(self) -> float:
+        return self.steer_rate_per_s * self.max_wheel_rad
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def drive_config(**overrides: Any) -> DriveConfig:
+    """Defaults with ``overrides`` (names of fields; values converted to the field's type)."""
+    known = {f.name: f for f in fields(DriveConfig)}
+    base = DriveConfig()
+    changes = {}
+    for k, v in overrides.items():
+        if k not in known:
+            raise LaneError(f"unknown drive setting {k!r}")
+        d = getattr(base, k)
+        try:
+            changes[k] = bool(v) if isinstance(d, bool) else type(d)(v)
+        except (TypeError, ValueError):
+            raise LaneError(f"bad value for drive setting {k}: {v!r}") from None
+    return replace(base, **changes)
