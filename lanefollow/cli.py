@@ -13,20 +13,23 @@ import numpy as np
 
 from lanefollow import LaneError
 from lanefollow.config import LaneConfig, preset_names
-from lanefollow.evaluate import DEFAULT_THRESHOLD_PX, evaluate, ideal_steer, load_labels
+from lanefollow.evaluate import DEFAULT_THRESHOLD_PX, evaluate, ideal_steer
 from lanefollow.files import (
     IMAGE_EXT,
+    VIDEO_EXT,
     Annotator,
     detections_json,
     entry,
     is_recording,
     iter_items,
     open_frames,
+    read_labels,
     read_lateral,
+    source_fps,
     write_json,
 )
 from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser, progress
-from vo.fileio import atomic_write_text
+from vo.fileio import atomic_write_text, check_output_dir, check_output_file
 
 log = logging.getLogger("lanefollow")
 
@@ -45,6 +48,42 @@ def _config_args(p: argparse.ArgumentParser) -> None:
                        preset_names=preset_names())
 
 
+def _source_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", help="a frame source (folder of images, kart recording, tub, "
+                   "dataset folder), a labels file, one image or a video")
+    p.add_argument("--calib", help="calibration file for the source (a plain image folder "
+                   "without one gets a nominal camera of the preset's hfov_deg)")
+    p.add_argument("--source-type", help="force the source type (see vo.sources.SOURCE_TYPES)")
+    p.add_argument("--max-frames", type=int, default=None)
+
+
+def _items(args: argparse.Namespace, cfg: LaneConfig, cam: str = "centre"):
+    if args.source_type is not None:
+        from vo.sources import SOURCE_TYPES
+
+        if args.source_type not in SOURCE_TYPES:
+            raise LaneError(f"unknown --source-type {args.source_type!r}; known: "
+                            f"{', '.join(SOURCE_TYPES)}")
+    return iter_items(args.source, cam, args.max_frames, calib=args.calib,
+                      source_type=args.source_type, hfov_deg=cfg.hfov_deg)
+
+
+def _inputs(args: argparse.Namespace) -> list:
+    return [args.source, getattr(args, "calib", None), getattr(args, "preset", None),
+            *(getattr(args, "config", None) or [])]
+
+
+def _is_detections(p: Path) -> bool:
+    """An earlier `kartvo lane detect` output (safe to replace), not a user's labels file."""
+    import json
+
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and str(d.get("detector", "")).startswith("kartvo lane detect")
+
+
 def _config(args: argparse.Namespace) -> LaneConfig:
     return config_from_args(args, "lane")
 
@@ -54,22 +93,30 @@ def cmd_detect(argv: list[str]) -> int:
 
     p = make_parser("lane detect", "Detect the ego lane's boundaries in every image of SOURCE "
                     "(a frame source, a labels file's images, one image or a video).")
-    p.add_argument("source")
+    _source_args(p)
     _config_args(p)
     p.add_argument("-o", "--out", required=True, help="detections JSON")
-    p.add_argument("--annotate", help="overlay images: a folder, or a video (.mp4/.avi)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing -o file that is not an earlier detections file")
+    p.add_argument("--annotate", help="overlay images: a folder, or a video (.mp4/.avi) at the "
+                   "source's frame rate")
     p.add_argument("--cam", default="centre", help="camera of a kart recording (default centre)")
-    p.add_argument("--max-frames", type=int, default=None)
     args = p.parse_args(argv)
     apply_common(args)
+    check_output_file(args.out, "-o", inputs=_inputs(args), overwrite=args.overwrite,
+                      replaceable=_is_detections, kind="detections file")
+    if args.annotate and Path(args.annotate).suffix.lower() in VIDEO_EXT:
+        check_output_file(args.annotate, "--annotate", inputs=_inputs(args))
+    elif args.annotate:
+        check_output_dir(args.annotate, "--annotate", inputs=_inputs(args))
     cfg = _config(args)
-    items, total, _ = iter_items(args.source, args.cam, args.max_frames)
+    items, total, src = _items(args, cfg, args.cam)
     # a video or a recording is a sequence: the previous frame's lines help the next one
     sequence = Path(args.source).suffix.lower() not in (".json",) and not (
         Path(args.source).is_file() and Path(args.source).suffix.lower() in IMAGE_EXT)
     det = LaneDetector(cfg)
     prev = None
-    ann = Annotator(args.annotate) if args.annotate else None
+    ann = Annotator(args.annotate, source_fps(args.source, src)) if args.annotate else None
     out = []
     n_found = [0, 0, 0]
     try:
@@ -100,8 +147,12 @@ def cmd_eval(argv: list[str]) -> int:
     p.add_argument("--json", help="also write the summary and per-image cells here")
     args = p.parse_args(argv)
     apply_common(args)
-    labels, _ = load_labels(args.labels)
-    dets_list, _ = load_labels(args.detections)
+    if not (math.isfinite(args.threshold) and args.threshold > 0):
+        raise LaneError(f"--threshold must be a positive number of pixels, got {args.threshold}")
+    if args.json:
+        check_output_file(args.json, "--json", inputs=[args.labels, args.detections])
+    labels, _ = read_labels(args.labels)
+    dets_list, _ = read_labels(args.detections)
     dets = {d["file"]: d for d in dets_list}
     missing = [e["file"] for e in labels if e["file"] not in dets]
     if len(missing) == len(labels) and labels:
@@ -132,14 +183,16 @@ def _rolling(x: np.ndarray, n: int) -> np.ndarray:
 
 def steer_series(source: str | Path, cfg: LaneConfig, max_frames: int | None = None,
                  sides: bool = True, manual_sign: float = 1.0,
-                 detections: dict[str, dict] | None = None) -> dict[str, np.ndarray]:
+                 detections: dict[str, dict] | None = None, calib: str | Path | None = None,
+                 source_type: str | None = None) -> dict[str, np.ndarray]:
     """Per frame: derived (fused) steer, centre-only steer, boundary count, decision source, and
     the manual steer (``.controls``) and ideal steer (lateral.csv) where the recording has
     them. ``detections``, when given, receives each frame's detection (file -> entry)."""
     from lanefollow.pipeline import LanePipeline
 
     path = Path(source)
-    items, total, src = iter_items(path, "centre", max_frames)
+    items, total, src = iter_items(path, "centre", max_frames, calib=calib,
+                                   source_type=source_type, hfov_deg=cfg.hfov_deg)
     side_src = {}
     if sides and is_recording(path):
         for cam in ("left", "right"):
@@ -188,6 +241,24 @@ def agreement(derived: np.ndarray, manual: np.ndarray, clear: float = 0.3) -> tu
     return agree, corr
 
 
+# A correlation below this between the derived and the logged manual steer says the log's sign
+# convention is the other one. Measured: the donkeycar tub in ../shared/data (positive = left),
+# preset tape, 1078 frames: r = -0.632 (sign agreement 0.013) with --manual-sign 1, +0.632
+# (0.987) with -1.
+FLIPPED_SIGN_CORR = -0.2
+
+
+def sign_hint(corr: float, manual_sign: float) -> str:
+    """A warning when the derived steer correlates negatively with the logged manual steer."""
+    if not (math.isfinite(corr) and corr < FLIPPED_SIGN_CORR):
+        return ""
+    other = -1 if manual_sign > 0 else 1
+    return (f"the derived steer correlates negatively with the logged manual steer "
+            f"(r = {corr:.2f}): the log's sign convention looks flipped (kartvo uses positive = "
+            f"right); pass --manual-sign {other} if the log uses positive = "
+            f"{'left' if manual_sign > 0 else 'right'}")
+
+
 def plot_steer(series: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
     import matplotlib
 
@@ -224,19 +295,27 @@ def plot_steer(series: dict[str, np.ndarray], out: str | Path, title: str = "") 
 def cmd_steer(argv: list[str]) -> int:
     p = make_parser("lane steer", "Derive the steer over a recording and compare it with the "
                     "recorded manual steer and (with ground truth) the ideal steer.")
-    p.add_argument("source")
+    _source_args(p)
     _config_args(p)
     p.add_argument("--plot", help="figure (PNG) of derived vs manual vs ideal steer")
     p.add_argument("--csv", help="per-frame table")
-    p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--no-sides", action="store_true", help="centre camera only")
     p.add_argument("--manual-sign", type=float, default=1.0, choices=(1.0, -1.0),
                    help="multiply the recorded steer by this (-1 for a car whose log uses "
                         "positive = left)")
     args = p.parse_args(argv)
     apply_common(args)
+    for opt in ("plot", "csv"):
+        if getattr(args, opt):
+            check_output_file(getattr(args, opt), f"--{opt}", inputs=_inputs(args))
+    if args.plot and Path(args.plot).suffix.lower() not in (".png", ".jpg", ".jpeg", ".pdf",
+                                                            ".svg"):
+        raise LaneError("--plot needs an image file name (.png, .pdf, .svg)", args.plot)
     cfg = _config(args)
-    s = steer_series(args.source, cfg, args.max_frames, not args.no_sides, args.manual_sign)
+    if args.source_type is not None:
+        _items(args, cfg)  # validates the name
+    s = steer_series(args.source, cfg, args.max_frames, not args.no_sides, args.manual_sign,
+                     calib=args.calib, source_type=args.source_type)
     n = len(s["derived"])
     src_names = ["centre", "offtrack-left", "offtrack-right", "hold", "stop"]
     counts = ", ".join(f"{nm} {int((s['source'] == i).sum())}" for i, nm in enumerate(src_names)
@@ -246,6 +325,9 @@ def cmd_steer(argv: list[str]) -> int:
     if "manual" in s:
         a, c = agreement(s["derived"], s["manual"])
         print(f"vs manual steer: sign agreement {a:.3f} (|manual| >= 0.3), correlation {c:.3f}")
+        hint = sign_hint(c, args.manual_sign)
+        if hint:
+            log.warning("%s", hint)
     if "ideal" in s:
         err = s["derived"] - s["ideal"]
         a, c = agreement(s["derived"], s["ideal"], 0.05)

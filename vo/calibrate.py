@@ -21,7 +21,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera
 from vo.errors import VOError
-from vo.sources.imageio import IMAGE_EXTS, natural_key, read_image
+from vo.sources.imageio import IMAGE_EXTS, decode_image, natural_key
 
 log = logging.getLogger("vo.calibrate")
 
@@ -98,23 +98,36 @@ def calibrate(images: Sequence[str | Path], board: tuple[int, int] = (9, 6),
     files = collect_images(images)
     skipped: dict[Path, str] = {}
     found: list[tuple[Path, np.ndarray, tuple[int, int]]] = []
+    unreadable: list[tuple[Path, str]] = []
     for f in files:
-        img = read_image(f, grey=True)
+        img, why = decode_image(f, grey=True)
         if img is None:
-            skipped[f] = "unreadable image"
-            log.warning("%s: cannot read image, skipped", f)
+            skipped[f] = f"unreadable image: {why}"
+            unreadable.append((f, why))
             continue
         if img.dtype != np.uint8:
             img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
         corners = find_corners(img, board)
         if corners is None:
             skipped[f] = f"no {board[0]}x{board[1]} board found"
-            log.warning("%s: no %dx%d chessboard found, skipped", f, *board)
             continue
         found.append((f, corners, (img.shape[1], img.shape[0])))
+    # one warning per kind of problem, not one per image
+    if unreadable:
+        f0, why0 = unreadable[0]
+        if len(unreadable) == len(files):
+            raise VOError(f"{why0}; none of the {len(files)} image(s) can be read", f0)
+        log.warning("%d of %d images cannot be read, skipped (first: %s: %s)", len(unreadable),
+                    len(files), f0, why0)
+    hint = (f"--board gives the INNER corners per row x per column: a board of 10x7 squares "
+            f"has 9x6; try the other count or {board[1]}x{board[0]}")
+    no_board = [f for f, why in skipped.items() if why.startswith("no ")]
     if not found:
         raise VOError(f"no {board[0]}x{board[1]} chessboard found in any of {len(files)} images "
-                      "(check --board: it counts inner corners)", Path(files[0]).parent)
+                      f"({hint})", Path(files[0]).parent)
+    if no_board:
+        log.warning("no %dx%d chessboard found in %d of %d images, skipped (first: %s); %s",
+                    *board, len(no_board), len(files), no_board[0].name, hint)
     size = Counter(s for _, _, s in found).most_common(1)[0][0]
     views = []
     for f, c, s in found:

@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name not in cmds:
-        print(f"kartvo: error: unknown command {name!r}\n\n{_usage(cmds)}", file=sys.stderr)
+        print(f"kartvo: error: unknown command {name!r} (commands: {', '.join(sorted(cmds))}; "
+              "see 'kartvo --help')", file=sys.stderr)
         return 2
     try:
         fn = cmds[name].load()

@@ -7,14 +7,29 @@ import logging
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
+from vo.errors import KartvoError
+
 T = TypeVar("T")
 
 _QUIET = False
 
 
+class UsageError(KartvoError):
+    """A bad command line (unknown option, a value of the wrong type ...)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad command line raises :class:`UsageError` (one line from the
+    dispatcher, exit code 2) instead of printing the usage and calling ``sys.exit``."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UsageError(f"{self.prog}: {message} (see '{self.prog} --help')")
+
+
 def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
-    """An ``argparse`` parser with the options every command has (``--quiet``, ``--verbose``)."""
-    p = argparse.ArgumentParser(prog=f"kartvo {prog}", description=description)
+    """An ``argparse`` parser with the options every command has (``--quiet``, ``--verbose``).
+    Command-line errors raise :class:`UsageError` (a :class:`KartvoError`)."""
+    p = _Parser(prog=f"kartvo {prog}", description=description)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p

@@ -102,6 +102,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--quick", action="store_true", help="one short lap (for smoke tests)")
     args = p.parse_args(argv)
     apply_common(args)
+    from vo.fileio import check_output_dir
+
+    check_output_dir(args.out, "-o")  # before the render and the stages, not after them
     t0 = time.perf_counter()
     ctx = DemoContext(recording=ensure_recording(args.quick), out=Path(args.out), quick=args.quick)
     ctx.out.mkdir(parents=True, exist_ok=True)

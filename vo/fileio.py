@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -65,3 +65,101 @@ def atomic_imwrite(path: str | Path, image: np.ndarray, params: list[int] | None
             raise OSError(f"cv2.imwrite failed for {path}")
 
     return _atomic(path, w, suffix=ext)
+
+
+# ---- output paths, checked before any long work starts --------------------------------------
+
+def _resolved(p: str | Path) -> Path:
+    return Path(os.path.abspath(os.path.expanduser(str(p))))
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def _check_parent(p: Path) -> None:
+    from vo.errors import VOError
+
+    parent = p.parent
+    if parent.is_dir():
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise VOError(f"folder {parent} is not writable", p)
+        return
+    for up in (parent, *parent.parents):  # name the part of the path that is wrong
+        if up.exists():
+            if not up.is_dir():
+                raise VOError(f"{up} is a file, not a folder", p)
+            break
+    raise VOError(f"folder {parent} does not exist (create it first)", p)
+
+
+def check_output_file(path: str | Path, option: str = "-o", *,
+                      inputs: Iterable[str | Path | None] = (), overwrite: bool | None = None,
+                      replaceable: Callable[[Path], bool] | None = None,
+                      kind: str = "output") -> Path:
+    """Check that ``path`` can be written as a file, before any work starts; return it.
+
+    Raises :class:`vo.errors.VOError` naming the path when it is a folder, its folder does not
+    exist, it is one of ``inputs`` or an existing file inside an input folder (a dataset's own
+    files are never overwritten), or - for commands with an ``--overwrite`` flag
+    (``overwrite`` not ``None``) - it exists, ``overwrite`` is false and ``replaceable(path)``
+    does not say it is an earlier output of the same ``kind``.
+    """
+    from vo.errors import VOError
+
+    p = Path(path)
+    if str(path) == "" or p.name in ("", ".", ".."):
+        raise VOError(f"{option} needs a file name", p)
+    if p.is_dir():
+        raise VOError(f"is a folder; {option} needs a file name (e.g. {p / 'out'}...)", p)
+    _check_parent(p)
+    rp = _resolved(p)
+    for inp in inputs:
+        if inp is None or str(inp).startswith("synthetic:"):
+            continue
+        ri = _resolved(inp)
+        if rp == ri or (p.exists() and ri.is_dir() and _inside(rp, ri)):
+            raise VOError(f"is an input of this command; {option} would overwrite it", p)
+    if p.exists() and overwrite is False and not (replaceable is not None and replaceable(p)):
+        raise VOError(f"exists and is not a {kind} kartvo wrote; pass --overwrite to replace "
+                      "it", p)
+    return p
+
+
+def check_output_dir(path: str | Path, option: str = "-o", *,
+                     inputs: Iterable[str | Path | None] = ()) -> Path:
+    """Check that ``path`` can be (or already is) a folder to write into, before any work
+    starts; the folder itself may be missing (it is created) but not its parent. Raises
+    :class:`vo.errors.VOError` when it is a file, its parent does not exist, or it is one of
+    ``inputs``."""
+    from vo.errors import VOError
+
+    p = Path(path)
+    if str(path) == "":
+        raise VOError(f"{option} needs a folder name", p)
+    if p.exists() and not p.is_dir():
+        raise VOError(f"is a file; {option} needs a folder", p)
+    if not p.exists():
+        _check_parent(p)
+    elif not os.access(p, os.W_OK | os.X_OK):
+        raise VOError("folder is not writable", p)
+    rp = _resolved(p)
+    for inp in inputs:
+        if inp is not None and not str(inp).startswith("synthetic:") and _resolved(inp) == rp:
+            raise VOError(f"is an input folder of this command; {option} would write into it", p)
+    return p
+
+
+def loads_as(loader: Callable[[Path], Any]) -> Callable[[Path], bool]:
+    """A ``replaceable`` test for :func:`check_output_file`: true if ``loader(path)`` reads the
+    existing file without an error (so it is an earlier output of that kind)."""
+    def test(p: Path) -> bool:
+        from vo.errors import KartvoError
+
+        try:
+            loader(p)
+        except (KartvoError, OSError, ValueError):
+            return False
+        return True
+
+    return test

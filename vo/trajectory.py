@@ -131,11 +131,15 @@ class Trajectory:
         atomic_write_text(path, "".join(line + "\n" for line in lines))
 
     @classmethod
-    def from_tum(cls, path: str | Path) -> Trajectory:
+    def from_tum(cls, path: str | Path, strict: bool = False) -> Trajectory:
+        """Read a TUM file; ``strict``: its timestamps must increase (ground truth, files to
+        associate by time), else :class:`VOError` names the line."""
         rows = _read_numeric_rows(path, 8, "TUM (t tx ty tz qx qy qz qw)")
         if not rows:
             raise VOError("no poses in TUM trajectory file", path)
         a = np.array(rows)
+        if strict:
+            _check_times(a[:, 0], _data_line_numbers(path), path)
         try:
             R = quat_to_rot(a[:, 4:8])
         except VOError as e:
@@ -203,8 +207,28 @@ def _read_lines(path: str | Path) -> list[str]:
         raise VOError("file not found", p) from None
     except IsADirectoryError:
         raise VOError("is a folder, expected a trajectory file", p) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise VOError(f"cannot read: {e.__class__.__name__}", p) from None
+    except UnicodeDecodeError as e:
+        head = p.read_bytes()[:16]
+        kind = ("an image" if head.startswith((b"\x89PNG", b"\xff\xd8", b"BM", b"GIF8", b"II*",
+                                              b"MM\x00*")) else "binary data"
+                if b"\x00" in head else f"not UTF-8 text (byte {e.start})")
+        raise VOError(f"not a trajectory file ({kind}); expected TUM or KITTI text", p) from None
+    except OSError as e:
+        raise VOError(f"cannot read: {e.strerror or e.__class__.__name__}", p) from None
+
+
+def _check_times(t: np.ndarray, lines: list[int], path: str | Path) -> None:
+    """TUM timestamps must increase strictly (association and interpolation need it)."""
+    d = np.diff(t)
+    if len(d) and not (d > 0).all():
+        k = int(np.argmax(d <= 0)) + 1
+        what = "duplicate timestamp" if d[k - 1] == 0 else "timestamps not sorted"
+        raise VOError(f"line {lines[k]}: {what} ({t[k]:.6f} after {t[k - 1]:.6f})", path)
+
+
+def _data_line_numbers(path: str | Path) -> list[int]:
+    return [k for k, line in enumerate(_read_lines(path), start=1)
+            if line.strip() and not line.strip().startswith("#")]
 
 
 def _read_numeric_rows(path: str | Path, ncols: int, what: str) -> list[list[float]]:

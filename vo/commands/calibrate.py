@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from vo.cliutil import apply_common, make_parser
 from vo.errors import VOError
+
+
+def _written_by_calibrate(p: Path) -> bool:
+    """An earlier output of this command (it records its RMS error), not a user's own file."""
+    try:
+        return "rms_reprojection_px" in p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def main(argv: list[str]) -> int:
@@ -18,14 +27,22 @@ def main(argv: list[str]) -> int:
                    help="square size in your unit, e.g. 0.025 for 25 mm (default 1)")
     p.add_argument("-o", "--output", default="camera.yaml", help="output OpenCV YAML "
                    "(default camera.yaml); .json writes intrinsics.json instead")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing output file that kartvo calibrate did not write")
     args = p.parse_args(argv)
     apply_common(args)
 
     from vo.calibrate import calibrate, parse_board
     from vo.camera import save_json, save_opencv_yaml
+    from vo.fileio import check_output_file
 
-    res = calibrate(args.images, parse_board(args.board), args.square)
     out = Path(args.output)
+    board = parse_board(args.board)
+    if not (math.isfinite(args.square) and args.square > 0):
+        raise VOError(f"--square must be a positive size, got {args.square}")
+    check_output_file(out, "-o", inputs=args.images, overwrite=args.overwrite,
+                      replaceable=_written_by_calibrate, kind="calibration")
+    res = calibrate(args.images, board, args.square)
     try:
         if out.suffix.lower() == ".json":
             save_json(res.camera, out, {"rms_reprojection_px": res.rms})

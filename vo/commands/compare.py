@@ -113,8 +113,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("-o", "--out", required=True, help="output folder")
     args = p.parse_args(argv)
     apply_common(args)
+    from vo.fileio import check_output_dir
     from vo.odometry_report import plot_trajectories
 
+    out = check_output_dir(args.out, "-o", inputs=[args.source])
     base = load_config(args)
     src = open_from_args(args)
     it, n = frames_of(src, base.max_frames)
@@ -123,7 +125,6 @@ def main(argv: list[str]) -> int:
         raise VOError("the source gave no frames", args.source)
     gt = src.groundtruth
     rows, trajs = run_variants(frames, src.camera, base, gt)
-    out = Path(args.out)
     title = f"kartvo compare: {Path(args.source).name} ({len(frames)} frames)"
     atomic_write_text(out / "compare.md", to_markdown(rows, title))
     atomic_write_text(out / "compare.csv", to_csv(rows))

@@ -24,7 +24,7 @@ def _load(path: str, times: str | None):
         if times:
             raise VOError("--*-times is for KITTI files; this one is TUM (has timestamps)",
                           path)
-        return Trajectory.from_tum(path), True
+        return Trajectory.from_tum(path, strict=True), True  # associated by time
     if times:
         return Trajectory.from_kitti(path, read_times(Path(times))), True
     return Trajectory.from_kitti(path), False
@@ -51,10 +51,20 @@ def main(argv: list[str]) -> int:
     apply_common(args)
 
     from vo.evaluate import evaluate
-    from vo.fileio import atomic_write_json
+    from vo.fileio import atomic_write_json, check_output_file
 
+    if args.delta < 1:
+        raise VOError(f"--delta must be at least 1 frame, got {args.delta}")
+    if not (math.isfinite(args.max_dt) and args.max_dt > 0):
+        raise VOError(f"--max-dt must be a positive number of seconds, got {args.max_dt}")
+    if args.json:
+        check_output_file(args.json, "--json", inputs=[args.gt, args.est, args.gt_times,
+                                                       args.est_times])
     gt, gt_timed = _load(args.gt, args.gt_times)
     est, est_timed = _load(args.est, args.est_times)
+    if args.delta >= min(len(gt), len(est)):
+        raise VOError(f"--delta {args.delta} needs more poses than the {min(len(gt), len(est))} "
+                      "given")
     by = "time" if gt_timed and est_timed else "index"
     if by == "index" and len(gt) != len(est):
         raise VOError(f"{len(gt)} ground-truth poses but {len(est)} estimated ones, and without "

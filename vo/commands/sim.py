@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from vo.cliutil import apply_common, make_parser
 from vo.errors import VOError
 
 log = logging.getLogger(__name__)
+
+MIN_RENDER_SIDE = 32  # px: the smallest image the lane and VO code can do anything with
 
 
 def _render(argv: list[str]) -> int:
@@ -53,6 +56,24 @@ def _render(argv: list[str]) -> int:
     apply_common(args)
     if args.frames is not None and args.frames <= 0:
         raise VOError(f"--frames must be positive, got {args.frames}")
+    for opt in ("laps", "fps", "speed"):
+        v = getattr(args, opt)
+        if not (math.isfinite(v) and v > 0):
+            raise VOError(f"--{opt} must be a positive number, got {v}")
+    for opt in ("width", "height"):
+        v = getattr(args, opt)
+        if v is not None and v < MIN_RENDER_SIDE:
+            raise VOError(f"--{opt} {v} is too small: a render needs at least "
+                          f"{MIN_RENDER_SIDE} px (a 3x2 image holds no lane or texture)")
+    if (args.width is None) != (args.height is None):
+        log.info("only one of --width/--height given: the other keeps the camera's aspect")
+    from vo.fileio import check_output_dir
+
+    out_dir = check_output_dir(args.out, "-o")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / "recording.json").exists() \
+            and not args.overwrite:  # (write_recording checks this too, after the slow set-up)
+        raise VOError("output folder exists and is not a kart recording (use --overwrite)",
+                      out_dir)
     from vo.sim.record import write_recording
     from vo.sim.rig import load_rig
     from vo.sim.scene import make_scene

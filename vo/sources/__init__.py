@@ -66,9 +66,11 @@ def detect_source_type(path: str | Path) -> str:
             claimed = False
         if claimed:
             return name
+    what = "this folder has no image files (png, jpg, ...) and no known dataset layout" \
+        if p.is_dir() else "not a video, and no known frame source file"
     raise VOError(
-        "cannot tell what kind of frame source this is (see datasets/README.md for the layouts; "
-        "force one with --source-type)",
+        f"cannot tell what kind of frame source this is: {what} (see datasets/README.md for the "
+        "layouts; force one with --source-type)",
         p,
     )
 

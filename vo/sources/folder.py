@@ -120,7 +120,7 @@ def gt_from_kitti_poses(poses_file: Path, ids: np.ndarray, what: str = "images",
 
 def gt_from_tum(gt_file: Path, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """GT poses at ``times`` from a TUM file; (poses N×4×4 with identity where missing, mask)."""
-    gt = Trajectory.from_tum(gt_file)
+    gt = Trajectory.from_tum(gt_file, strict=True)  # interpolated at the frame times
     found, mask = gt.interpolate(times, max_gap=GT_MAX_GAP, max_dt=GT_MAX_DT)
     poses = np.tile(np.eye(4), (len(times), 1, 1))
     poses[mask] = found.poses

@@ -46,37 +46,94 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(files, key=lambda f: natural_key(f.name))
 
 
-def read_image(path: Path, grey: bool | None = None) -> np.ndarray | None:
-    """The image at ``path`` (see the module doc for colour handling), or ``None`` if unreadable."""
+MIN_IMAGE_SIDE = 8  # px: anything smaller is no camera frame (a 3x2 render, a broken export)
+
+
+def decode_image(path: Path, grey: bool | None = None) -> tuple[np.ndarray | None, str]:
+    """(the image at ``path`` as :func:`read_image` gives it, "") or (None, why it cannot be
+    used: missing, empty, not decodable, too small)."""
     import cv2
 
     try:
         data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError:
-        return None
+    except FileNotFoundError:
+        return None, "image file not found"
+    except IsADirectoryError:
+        return None, "is a folder"
+    except OSError as e:
+        return None, f"cannot be read ({e.strerror or e})"
     if data.size == 0:
-        return None
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        return None, "empty file (0 bytes)"
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:  # e.g. a header claiming more pixels than OpenCV allows
+        why = "claims more pixels than OpenCV reads" if "MAX_IMAGE_PIXELS" in str(e) else \
+            "cannot be decoded"
+        return None, f"{why} (not an image, truncated or corrupt)"
     if img is None or img.size == 0:
-        return None
+        return None, "cannot be decoded (not an image, truncated or corrupt)"
+    if min(img.shape[:2]) < MIN_IMAGE_SIDE:
+        return None, (f"image is {img.shape[1]}x{img.shape[0]} px, too small for a camera frame "
+                      f"(at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE})")
     if img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
     elif img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
+    elif img.ndim == 3 and img.shape[2] != 3:
+        return None, f"image has {img.shape[2]} channels (expected 1, 3 or 4)"
     if grey is True and img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     elif grey is False and img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    return img
+    return img, ""
+
+
+def read_image(path: Path, grey: bool | None = None) -> np.ndarray | None:
+    """The image at ``path`` (see the module doc for colour handling), or ``None`` if unreadable
+    (:func:`decode_image` says why)."""
+    return decode_image(path, grey)[0]
 
 
 def first_image_size(files: Sequence[Path]) -> tuple[int, int]:
     """(width, height) of the first readable image in ``files``."""
+    first_why = ""
     for f in files[:20]:
-        img = read_image(f)
+        img, why = decode_image(f)
         if img is not None:
             return int(img.shape[1]), int(img.shape[0])
-    raise VOError("none of the first images can be read", files[0] if files else None)
+        first_why = first_why or why
+    n = min(len(files), 20)
+    raise VOError(f"{first_why}; none of the first images can be read ({n} tried)",
+                  files[0] if files else None)
+
+
+class SkipLog:
+    """Warnings for unreadable frames that do not flood: the first one names the file and the
+    reason, later ones are counted and summed up once by :meth:`summary`."""
+
+    def __init__(self, logger: logging.Logger) -> None:
+        self.log = logger
+        self.count = 0
+        self.first: tuple[Path, str] | None = None
+
+    def skip(self, f: Path, why: str, frame: int | None = None) -> None:
+        self.count += 1
+        if self.first is None:
+            self.first = (f, why)
+            at = "" if frame is None else f" (frame {frame})"
+            self.log.warning("%s: %s, skipped%s", f, why, at)
+        else:
+            self.log.debug("%s: %s, skipped", f, why)
+
+    def summary(self, total: int, where: Path) -> None:
+        """At the end of a pass: raise if nothing was readable, else one warning for the rest."""
+        if self.count and self.count >= total and self.first is not None:
+            f, why = self.first
+            raise VOError(f"none of the {total} images could be read (first: {f.name}: {why})",
+                          where)
+        if self.count > 1:
+            self.log.warning("%s: %d of %d images skipped as unreadable", where, self.count,
+                             total)
 
 
 def find_calibration(*folders: Path) -> Path | None:
@@ -258,16 +315,15 @@ class ImageSequence:
             log.warning("%s: image is %dx%d but the calibration is for %dx%d", f, w, h,
                         *self.camera.size)
 
-    def read(self, i: int) -> Frame | None:
+    def read(self, i: int, skips: SkipLog | None = None) -> Frame | None:
         """Frame at selection position ``i`` (None if its image cannot be read)."""
         f = self._files[i]
-        img = read_image(f, self.grey)
+        img, why = decode_image(f, self.grey)
         if img is None:
             if i not in self._bad:
                 self._bad.add(i)
                 self.skipped_files.append(f)
-                reason = "missing" if not f.exists() else "unreadable or corrupt"
-                log.warning("%s: image %s, skipped (frame %d)", f, reason, self._ids[i])
+                (skips or SkipLog(log)).skip(f, why, int(self._ids[i]))
             return None
         if not self._size_checked:
             self._check_size(img, f)
@@ -275,15 +331,12 @@ class ImageSequence:
         return Frame(int(self._ids[i]), float(self._times[i]), img, self.camera, gt)
 
     def __iter__(self) -> Iterator[Frame]:
-        n_ok = 0
+        skips = SkipLog(log)
         for i in range(len(self._files)):
-            fr = self.read(i)
+            fr = self.read(i, skips)
             if fr is not None:
-                n_ok += 1
                 yield fr
-        if n_ok == 0 and self._files:
-            raise VOError(f"none of the {len(self._files)} images could be read (first: "
-                          f"{self._files[0].name})", self.path)
+        skips.summary(len(self._files), self.path)
 
     def __repr__(self) -> str:
         return f"<{self.kind} source {self.path} ({len(self)} frames, {self.camera.size})>"

@@ -20,6 +20,7 @@ import numpy as np
 from vo.camera import PinholeCamera
 from vo.errors import VOError
 from vo.sources.base import Frame
+from vo.sources.imageio import SkipLog, decode_image
 from vo.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -38,10 +39,12 @@ def detect(path: str | Path) -> bool:
     mf = p / "recording.json"
     if mf.is_file():
         try:
-            return str(json.loads(mf.read_text(encoding="utf-8")).get("format", "")).startswith(
-                "kartvo-recording")
-        except (OSError, json.JSONDecodeError, AttributeError):
-            return False
+            meta = json.loads(mf.read_text(encoding="utf-8"))
+        except (OSError, ValueError):  # garbled: still a recording, open() says what is wrong
+            return True
+        if not isinstance(meta, dict):
+            return True
+        return str(meta.get("format", "")).startswith("kartvo-recording")
     return (p / "controls.csv").is_file() and bool(_camera_dirs(p))
 
 
@@ -50,18 +53,29 @@ def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
     try:
         with Path(path).open(newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
+    except UnicodeDecodeError:
+        raise VOError("not a CSV text file (not UTF-8)", path) from None
+    except csv.Error as e:
+        raise VOError(f"not a CSV file ({e})", path) from None
     except OSError as e:
-        raise VOError(f"cannot read: {e.__class__.__name__}", path) from None
+        raise VOError(f"cannot read: {e.strerror or e}", path) from None
     if not rows:
         raise VOError("empty CSV file (expected a header line)", path)
     head = [h.strip() for h in rows[0]]
-    data = [r for r in rows[1:] if r and any(c.strip() for c in r)]
+    vals: list[list[float]] = []
+    for lineno, r in enumerate(rows[1:], start=2):
+        if not r or not any(c.strip() for c in r):
+            continue
+        if len(r) != len(head):
+            raise VOError(f"line {lineno}: {len(r)} values for the {len(head)} columns of the "
+                          "header", path)
+        try:
+            v = [float(c) for c in r]
+        except ValueError:
+            raise VOError(f"line {lineno}: not a number", path) from None
+        vals.append(v)
     out: dict[str, np.ndarray] = {}
-    try:
-        arr = np.array([[float(c) for c in r] for r in data], dtype=np.float64)
-        arr = arr.reshape(-1, len(head))
-    except ValueError:
-        raise VOError("non-numeric value or wrong column count", path) from None
+    arr = np.array(vals, dtype=np.float64).reshape(-1, len(head))
     for k, h in enumerate(head):
         out[h] = arr[:, k]
     return out
@@ -92,8 +106,15 @@ class KartLog:
         if mf.is_file():
             try:
                 self.meta = json.loads(mf.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError) as e:
-                raise VOError(f"bad recording.json ({e.__class__.__name__})", mf) from None
+            except UnicodeDecodeError:
+                raise VOError("not a recording manifest (not UTF-8 JSON text)", mf) from None
+            except json.JSONDecodeError as e:
+                raise VOError(f"not valid JSON (line {e.lineno}: {e.msg})", mf) from None
+            except OSError as e:
+                raise VOError(f"cannot read: {e.strerror or e}", mf) from None
+            if not isinstance(self.meta, dict):
+                raise VOError("expected a JSON object with the recording's format, cameras "
+                              "and fps", mf)
         cams = _camera_dirs(self.path)
         if cam not in cams:
             raise VOError(f"no camera {cam!r} in this recording (has: {', '.join(cams) or 'none'})",
@@ -214,16 +235,16 @@ class KartLog:
         return self._files[k][1]
 
     def __iter__(self) -> Iterator[Frame]:
-        import cv2
-
         gt = self.groundtruth
+        skips = SkipLog(log)
         for k, (i, f) in enumerate(self._files):
-            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+            img, why = decode_image(f, grey=False)
             if img is None:
-                log.warning("skipping unreadable image %s", f)
+                skips.skip(f, why, int(i))
                 continue
             yield Frame(index=int(i), timestamp=float(self.timestamps[k]), image=img,
                         camera=self.camera, gt_pose=None if gt is None else gt.poses[k])
+        skips.summary(len(self._files), self.path / self.cam / "images")
 
 
 def open(path: str | Path, camera: PinholeCamera | None = None, cam: str = "centre",
