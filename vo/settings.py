@@ -34,6 +34,7 @@ naming the file or the option that set the value. Every error is a one-line
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import enum
 import functools
 import importlib
@@ -406,7 +407,7 @@ def _check_layer(values: dict[str, dict[str, Any]], path: Path | None, label: st
             where = (f"--set {section}.{key}={texts[section, key]}" if (section, key) in texts
                      else f"[{section}] {key}")
             if key not in types_:
-                near = [n for n in types_ if n.startswith(key[:4])][:3]
+                near = difflib.get_close_matches(key, list(types_), n=3, cutoff=0.6)
                 hint = f" (did you mean {', '.join(near)}?)" if near else ""
                 raise VOError(f"{where}: unknown setting{hint}; "
                               f"see `kartvo config show` for the keys", path)
