@@ -123,6 +123,9 @@ class VOConfig:
     # before the map is used, so the result is identical to solving in line.
     ba_async: bool = True
     ba_huber_px: float = 1.5
+    # Older keyframes held fixed in the window's problem with their observations of its points
+    # (scale from structure seen across more keyframes; 0 = the window alone).
+    ba_anchors: int = 0
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).
     camera_height: float | None = None
@@ -132,6 +135,19 @@ class VOConfig:
     # slowly, so keyframe scales are averaged with a Gaussian of this many keyframes.
     ground_window: float = 50.0
     max_lost: int = 3                   # frames lost in a row before the map is restarted
+    # With too few matches to the keyframe (a bend facing a low-texture hedge), descriptor modes
+    # still look for the window's map points by projection from the prediction before giving
+    # the frame up as lost (else: filled, and after max_lost such frames a map restart).
+    guided_when_lost: bool = False
+    # When PnP fails, the essential matrix to the keyframe gives the direction of the motion;
+    # its length comes from the map points among its inliers (their depths against a unit-
+    # baseline triangulation), else from the constant-velocity prediction, which has no timing
+    # when the timestamps carry none (a dropped frame then predicts a single step).
+    recover_scale_from_map: bool = False
+    # The restarted map's scale: its first baseline is the distance covered at the speed before
+    # the loss (else: the old map's median depth given to the new scene, which put a circuit
+    # run's new map 3x off when a near hedge replaced a far view; issue 9).
+    restart_scale_from_motion: bool = True
     # ---- misc ---------------------------------------------------------------------------------
     max_frames: int | None = None
 
@@ -178,8 +194,15 @@ class VOConfig:
                 bad(f"{name} must be an odd number of pixels >= 3, got {v}")
         if not 0 <= self.klt_levels <= 8:
             bad(f"klt_levels must be in 0..8 pyramid levels, got {self.klt_levels}")
+        # ORB's pyramid (scale 1.2 per level) fails inside OpenCV from some 30-100 levels on
+        # (cv2.error in resize at 100 on 848x240); 16 is twice OpenCV's default of 8
+        if not 1 <= self.orb_levels <= 16:
+            bad(f"orb_levels must be in 1..16, got {self.orb_levels}")
+        if self.grid_rows > 64 or self.grid_cols > 64:
+            bad(f"grid_rows and grid_cols must be at most 64, got {self.grid_rows}x"
+                f"{self.grid_cols}")
         at_least = {"klt_max_iter": 1, "klt_features": 50, "klt_min_tracks": 0,
-                    "orb_levels": 1, "orb_fast_threshold": 1, "min_inliers": 5,
+                    "orb_fast_threshold": 1, "min_inliers": 5,
                     "min_pnp_points": 4, "pnp_iterations": 1, "kf_min_points": 0,
                     "kf_max_gap": 1, "kf_critical_points": 0, "ba_iterations": 1, "ba_every": 1,
                     "ground_min_points": 3, "max_lost": 0}

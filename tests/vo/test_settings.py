@@ -256,3 +256,35 @@ def test_vo_from_toml_reads_the_same_scheme(tmp_path: Path):
     assert cfg.ratio == 0.8 and cfg.mutual is True
     with pytest.raises(VOError, match="n_features: expected a whole number"):
         VOConfig(n_features=2.9)
+
+
+_keys = st.sampled_from(["ratio", "features", "n_features", "mutual", "camera_height",
+                         "klt_window", "canny_low", "exclude", "angle_max", "far_straight",
+                         "refine_steps", "nosuch", "vo", "lane"])
+_vals = st.sampled_from(["0.8", "-5", "2.9", '"orb"', '"False"', "true", "[1, 2]", "[[0, 1]]",
+                         "nan", "inf", '"none"', "1e400", "[", '"', "= 1", "{a = 1}",
+                         "2026-12-18", "0x10"])
+_heads = st.sampled_from(["[vo]", "[lane]", "[lane.camera]", "[map]", "[nosuch]", "[vo.x.y]",
+                          "[[vo]]", ""])
+_toml_like = st.lists(st.one_of(_heads, st.tuples(_keys, _vals).map(" = ".join),
+                                st.text(max_size=15)), max_size=10).map("\n".join)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_toml_like)
+def test_any_config_file_builds_or_gives_one_line_naming_it(text):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "c.toml"
+        try:
+            f.write_text(text, encoding="utf-8")
+        except UnicodeEncodeError:
+            return
+        try:
+            cfgs = S.Settings.from_sources(configs=[f]).build_all()
+        except KartvoError as e:
+            assert e.path == f, e
+            assert "\n" not in str(e)
+            return
+        assert set(cfgs) >= {"vo", "lane"}
