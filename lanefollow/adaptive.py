@@ -25,12 +25,15 @@ from lanefollow.lines import Segment
 from lanefollow.preprocess import Prepared
 
 MIN_ROWS = 0.15         # a band spans at least this share of the ROI's rows (or of its width)
-MIN_ELONGATION = 5.0    # ... and is this many times longer than its mean width
+MIN_ELONGATION = 5.0    # ... and is this many times longer than its median width (a tape that
+#                         widens towards a low camera is a wedge: its mean width says less)
 MAX_BAND_WIDTH = 0.12   # its mean width (area / length) at most this share of the image width
 MAX_ANGLE_DEG = 80.0    # a boundary is at most this far from the image vertical (a tape across
 #                         the view ahead is no lane side)
 THRESHOLD_SHARE = 0.45  # band pixels: at least this share of the frame's paint level ...
 MIN_CONTRAST = 12.0     # ... and this much above the background (channel units)
+WIDE_SAMPLE = 1.8       # a sample line crossing the band this many times its median width is
+#                         not used (a reflection or crossing tape merged into the band)
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,8 @@ class Band:
     rms: float          # rms of those centres about it (px)
     dist: float         # distance of the band from the image's bottom centre (px)
     side: int           # +1 left of the bottom centre, -1 right
+    cnr: float = 0.0    # contrast to noise: the band's median level above the background over
+    #                     the background's robust spread (scores the channel)
 
 
 def _fit(y: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -75,12 +80,65 @@ def near_straight(y: np.ndarray, x: np.ndarray, tol: float, min_rows: int,
     return best
 
 
+def _median_width(sub: np.ndarray) -> float:
+    """Median width of a band mask across its main direction (the shorter of its median row
+    and column runs)."""
+    r = sub.sum(axis=1)
+    c = sub.sum(axis=0)
+    return float(min(np.median(r[r > 0]), np.median(c[c > 0])))
+
+
+def _centre_line(sub: np.ndarray, wts: np.ndarray, x0: float, y0: float, by_rows: bool,
+                 cut: tuple[bool, bool], tol: float, min_rows: int,
+                 ) -> tuple[Segment, int, float, np.ndarray] | None:
+    """The near-straight part of a band's centre line: (segment, samples, rms, centres as
+    (N, 2) x, y) with the near (lower) end first, or None. ``by_rows``: one centre per row
+    (x of the row), else one per column (y of the column); ``cut``: the band touches the ROI's
+    border before / after it across the sampling direction (those samples are dropped)."""
+    if not by_rows:
+        sub, wts = sub.T, wts.T
+    rs = wts.sum(axis=1)
+    ok = rs > 0
+    # one run per sample line (a line cutting the band twice, at a hairpin, is dropped)
+    runs = np.count_nonzero(np.diff(sub.astype(np.int8), axis=1) == 1, axis=1) + sub[:, 0]
+    ok &= runs == 1
+    ok &= ~(sub[:, 0] & cut[0]) & ~(sub[:, -1] & cut[1])
+    # a reflection or a crossing tape merged into the band makes its lines much wider there:
+    # those samples say nothing about the band's centre
+    wid = sub.sum(axis=1)
+    if ok.any():
+        ok &= wid <= max(3.0, WIDE_SAMPLE * float(np.median(wid[ok])))
+    o_along, o_across = (y0, x0) if by_rows else (x0, y0)
+    u = np.arange(sub.shape[0], dtype=np.float64) + o_along
+    cols = np.arange(sub.shape[1], dtype=np.float64) + o_across
+    v = (wts * cols[None, :]).sum(axis=1) / np.where(ok, rs, 1.0)
+    u, v = u[ok], v[ok]
+    if len(u) < min_rows:
+        return None
+    ys = u if by_rows else v
+    if ys[0] < ys[-1]:          # near (lower in the image) end first
+        u, v = u[::-1], v[::-1]
+    got = near_straight(u, v, tol, min_rows)
+    if got is None:
+        return None
+    k, a, rms = got
+    ub, ut = u[0], u[k - 1]
+    vb, vt = float(np.polyval(a, ub)), float(np.polyval(a, ut))
+    seg = (vb, float(ub), vt, float(ut)) if by_rows else (float(ub), vb, float(ut), vt)
+    if seg[1] < seg[3]:
+        seg = (seg[2], seg[3], seg[0], seg[1])
+    pts = np.column_stack([v, u]) if by_rows else np.column_stack([u, v])
+    return seg, k, rms, pts
+
+
 def bands(prep: Prepared, tol: float, min_contrast: float = MIN_CONTRAST) -> list[Band]:
     """Candidate boundary segments: the near-straight part of every long thin band."""
     marks = prep.marks
     h, w = marks.shape
     width, height = prep.image_size
-    bg = float(np.median(marks[::2, ::2]))
+    sample = marks[::2, ::2]
+    bg = float(np.median(sample))
+    noise = max(min_contrast, 1.4826 * float(np.median(np.abs(sample - bg))))
     thr = max(bg + min_contrast, THRESHOLD_SHARE * prep.paint)
     binary = (marks >= thr).astype(np.uint8)
     n, lab, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
@@ -91,39 +149,34 @@ def bands(prep: Prepared, tol: float, min_contrast: float = MIN_CONTRAST) -> lis
         x0, y0, bw, bh, area = (int(v) for v in st[i])
         length = math.hypot(bw, bh)
         if (max(bh, bw) < min_rows or area / max(length, 1.0) > MAX_BAND_WIDTH * width
-                or length * length < MIN_ELONGATION * area):
+                or length * length < 0.5 * MIN_ELONGATION * area):
             continue
         if bh < 4:
             continue
         sub = lab[y0:y0 + bh, x0:x0 + bw] == i
         wts = np.where(sub, marks[y0:y0 + bh, x0:x0 + bw] - bg, 0.0)
-        rs = wts.sum(axis=1)
-        cols = np.arange(bw, dtype=np.float64) + x0 + prep.x0
-        ok = rs > 0
-        # rows where the band is one run (a row cutting it twice, at a hairpin, is dropped)
-        runs = np.count_nonzero(np.diff(sub.astype(np.int8), axis=1) == 1, axis=1) + sub[:, 0]
-        ok &= runs == 1
-        # rows at the band's own width: not where it touches the ROI's side border
-        ok &= ~(sub[:, 0] & (x0 == 0)) & ~(sub[:, -1] & (x0 + bw == w))
-        ys = np.arange(bh, dtype=np.float64) + y0 + prep.y0
-        xs = (wts * cols[None, :]).sum(axis=1) / np.where(ok, rs, 1.0)
-        ys, xs = ys[ok][::-1], xs[ok][::-1]   # near (bottom) end first
-        if len(ys) < min_rows:
+        best = None
+        # the centre line row by row (steep bands) and column by column (flat ones: a row cuts
+        # a flat band obliquely, so its ends bias the row centres); the longer straight part wins
+        for by_rows in (True, False):
+            got = _centre_line(sub, wts, x0 + prep.x0, y0 + prep.y0, by_rows,
+                               (x0 == 0, x0 + bw == w) if by_rows else (y0 == 0, y0 + bh == h),
+                               tol, min_rows)
+            if got is not None and (best is None or got[1] > best[1]):
+                best = got
+        if best is None:
             continue
-        got = near_straight(ys, xs, tol, min_rows)
-        if got is None:
+        seg, k, rms, pts = best
+        if length < MIN_ELONGATION * _median_width(sub):
             continue
-        k, a, rms = got
-        yb, yt = ys[0], ys[k - 1]
-        seg = (float(np.polyval(a, yb)), float(yb), float(np.polyval(a, yt)), float(yt))
         ang = math.degrees(math.atan2(seg[2] - seg[0], seg[1] - seg[3]))
-        if abs(ang) > MAX_ANGLE_DEG or yb - yt < min_rows:
+        if abs(ang) > MAX_ANGLE_DEG or math.hypot(seg[2] - seg[0], seg[3] - seg[1]) < min_rows:
             continue
-        pts = np.column_stack([xs, ys])
         d = np.hypot(pts[:, 0] - cx, pts[:, 1] - by)
         j = int(np.argmin(d))
         side = 1 if pts[j, 0] < cx else -1
-        out.append(Band(seg, k, rms, float(d[j]), side))
+        cnr = (float(np.median(marks[y0:y0 + bh, x0:x0 + bw][sub])) - bg) / noise
+        out.append(Band(seg, k, rms, float(d[j]), side, cnr))
     return out
 
 
@@ -163,7 +216,9 @@ def ego_pair(cands: list[Band], prior: tuple[Segment | None, Segment | None] | N
 WIDE_MAX_WIDTH = 320    # images at most this wide: a small wide-angle RC camera (`wide` preset)
 CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green")
 POLARITY = {"dark": "dark on light"}
-RECHECK = 50            # frames between re-checks of the channel choice
+RECHECK = 50            # frames between re-checks of the channel choice ...
+FIRST = 5               # ... after scoring each of the first frames
+FORGET = 0.7            # weight of the accumulated scores at each new scoring
 SWITCH = 1.5            # another channel must score this many times the current one
 
 
@@ -237,11 +292,14 @@ class AdaptiveDetector:
         return ego_pair(cands, prior, prep.image_size[0], 0.06 * prep.image_size[0])
 
     def _score(self, image: np.ndarray) -> dict[str, float]:
+        """Per channel: the ego bands' length times their contrast to noise (tape is long and
+        stands out of a uniform floor in its channel; floor texture in a wrong channel gives
+        short or dull bands)."""
         out = {}
         for ch in CHANNELS:
             pair = self._trace(image, ch, None)
             out[ch] = float(sum(math.hypot(b.segment[2] - b.segment[0],
-                                           b.segment[3] - b.segment[1])
+                                           b.segment[3] - b.segment[1]) * b.cnr
                                 for b in pair if b is not None))
         return out
 
@@ -263,10 +321,12 @@ class AdaptiveDetector:
         if self._kart is not None:
             # larger cameras: the kart settings as they are (their figures stay unchanged)
             return self._kart.detect(image, prior)  # type: ignore[arg-type]
-        if self.frames == 1 or self.frames % RECHECK == 0:
-            self.scores = self._score(image)
+        if self.frames <= FIRST or self.frames % RECHECK == 0:
+            new = self._score(image)
+            # scores accumulate with forgetting: one odd frame does not decide the run
+            self.scores = {k: FORGET * self.scores.get(k, 0.0) + v for k, v in new.items()}
             best = max(self.scores, key=lambda k: self.scores[k])
-            if self.frames == 1:
+            if self.frames <= FIRST:
                 self.channel = best
             elif best != self.channel and self.scores[best] > SWITCH * self.scores.get(
                     self.channel, 0.0):

@@ -196,3 +196,56 @@ def ideal_steer(curvature_1pm: np.ndarray, wheelbase_m: float, max_wheel_angle_d
     k = np.asarray(curvature_1pm, dtype=np.float64)
     delta = np.arcsin(np.clip(wheelbase_m * k, -1.0, 1.0))
     return np.clip(delta / math.radians(max_wheel_angle_deg), -1.0, 1.0)
+
+
+def ego_segments_from_instances(mask: np.ndarray, tol_px: float = 1.0, min_rows: int = 10,
+                                ) -> dict[str, Segment | None]:
+    """Ego-lane labels from a lane instance mask (one grey level per lane marking, 0 = none;
+    e.g. TuSimple's rasterised lanes) by the labelling rule of
+    ``../shared/data/lanes_udacity_p1/LABELS.md``: on each side of the image's bottom centre
+    the marking nearest to it (where its lower part, extended, meets the bottom row), as ONE
+    straight segment over its near part: from its lowest row up as far as a quadratic through
+    the row centres stays within ``tol_px`` of the line (bottom point first)."""
+    h, w = mask.shape[:2]
+    cx = (w - 1) / 2.0
+    found: dict[str, tuple[float, Segment] | None] = {"left": None, "right": None}
+    for v in np.unique(mask):
+        if v == 0:
+            continue
+        ys, xs = np.nonzero(mask == v)
+        rows = np.unique(ys)
+        if rows.size < min_rows:
+            continue
+        sums = np.bincount(ys, weights=xs, minlength=h)[rows]
+        cnt = np.bincount(ys, minlength=h)[rows]
+        cen = sums / cnt
+        y = rows[::-1].astype(np.float64)      # near (bottom) row first
+        x = cen[::-1]
+        n0 = max(min_rows, int(0.05 * h))
+        if y.size < n0:
+            continue
+        a = np.polyfit(y[:n0], x[:n0], 1)
+        xb = float(np.polyval(a, h - 1.0))
+        side = "left" if xb < cx else "right"
+        # the quadratic through a few rows of rasterised (staircase) centres is noise: the test
+        # starts at 10 % of the height (measured on TuSimple: 36 rows deviate 1.0-1.15 px on
+        # lines that stay within 0.2 px over 200 rows)
+        k = max(min_rows, int(0.1 * h))
+        best = None
+        while k <= y.size:
+            a = np.polyfit(y[:k], x[:k], 1)
+            q = np.polyfit(y[:k], x[:k], 2)
+            yy = np.linspace(y[k - 1], y[0], 20)
+            if np.max(np.abs(np.polyval(q, yy) - np.polyval(a, yy))) > tol_px:
+                break
+            best = a, k
+            k += max(1, k // 10)
+        if best is None:
+            continue
+        a, k = best
+        seg = (float(np.polyval(a, y[0])), float(y[0]), float(np.polyval(a, y[k - 1])),
+               float(y[k - 1]))
+        dist = abs(xb - cx)
+        if found[side] is None or dist < found[side][0]:  # type: ignore[index]
+            found[side] = (dist, seg)
+    return {s: (None if f is None else f[1]) for s, f in found.items()}

@@ -105,6 +105,15 @@ for (tub,i),(L,Rr) in R.items():
             g=straight(P) if len(P)>=6 else None
             if g is not None and (best is None or len(g[0])>len(best[0])): best=g
         got=best
+        if got is not None:
+            # pass 2: the rough line re-centred on the pass-1 fit, over the rough rows
+            Q,m,d,rms,t=got
+            def at_y(y): return float(m[0]+(y-m[1])*d[0]/d[1])
+            r2=(at_y(r[1]),r[1],at_y(r[3]),r[3])
+            for hw in (11.0, 8.0, 6.0):
+                P=centres(white,r2,hw)
+                g=straight(P) if len(P)>=6 else None
+                if g is not None and len(g[0])>len(got[0]): got=g
         if got is None: e[side]=None; note.append(f"{side}: FIT FAILED ({len(P)} profiles)"); continue
         Q,m,d,rms,t=got
         a=m+t.min()*d; b=m+t.max()*d
