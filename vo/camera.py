@@ -8,6 +8,7 @@ distortion_coefficients) and ROS ``camera_info`` YAML.
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 from dataclasses import dataclass, field, replace
@@ -327,7 +328,8 @@ MAX_YAML_BYTES = 1_000_000  # calibration files are a few kB; anything larger is
 _OPENCV_HEADER = re.compile(r"\A\ufeff?%YAML:\d+\.\d+[ \t]*(?=\r?\n|\Z)")
 
 
-def _yaml_loader():
+@functools.cache
+def _yaml_loader() -> type:
     """A ``yaml.SafeLoader`` for calibration files: ``!!opencv-matrix`` nodes as mappings
     (``rows``, ``cols``, ``dt``, ``data``) and no aliases (``*a``: a few of them nest into an
     exponentially large document)."""
