@@ -114,14 +114,26 @@ def section_class(name: str) -> type | None:
     targets = section_targets()
     if name not in targets:
         raise VOError(f"unknown config section [{name}]; known: {', '.join(targets)}")
-    return _load_target(targets[name])
+    try:
+        return _load_target(targets[name])
+    except KartvoError:
+        raise
+    except Exception as e:  # noqa: BLE001 - a broken package: one line, not a traceback
+        raise VOError(f"config section [{name}] cannot be loaded from {targets[name]}: "
+                      f"{e.__class__.__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                      ) from None
 
 
 def available_sections() -> dict[str, type]:
-    """Every section whose module is installed, by name."""
+    """Every section whose module is installed and loads, by name (one that fails to load is
+    skipped with a warning, so a broken package never stops the commands of another)."""
     out = {}
-    for name, target in section_targets().items():
-        cls = _load_target(target)
+    for name in section_targets():
+        try:
+            cls = section_class(name)
+        except KartvoError as e:
+            log.warning("%s", e)
+            continue
         if cls is not None:
             out[name] = cls
     return out

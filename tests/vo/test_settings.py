@@ -288,3 +288,17 @@ def test_any_config_file_builds_or_gives_one_line_naming_it(text):
             assert "\n" not in str(e)
             return
         assert set(cfgs) >= {"vo", "lane"}
+
+
+def test_a_broken_section_module_does_not_stop_the_others(monkeypatch, tmp_path, caplog):
+    pkg = tmp_path / "kartvo_broken_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "config.py").write_text("def oops(:\n")            # a syntax error
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(S.BUILTIN_SECTIONS, "broken", "kartvo_broken_pkg.config:BrokenConfig")
+    assert "broken" not in S.available_sections() and "vo" in S.available_sections()
+    assert "cannot be loaded" in caplog.text
+    assert build("lane", preset="kart").width == 848       # presets still found
+    with pytest.raises(VOError, match=r"\[broken\] cannot be loaded .*SyntaxError"):
+        S.parse_assignments(["broken.x=1"])
