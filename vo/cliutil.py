@@ -89,10 +89,10 @@ def add_config_options(p: argparse.ArgumentParser, section: str | None = None,
     :func:`config_from_args`."""
     own = f" (bare keys mean [{section}])" if section else ""
     if presets:
+        names = ", ".join(preset_names) or "`kartvo config presets` lists them"
         p.add_argument("--preset", default=default_preset, metavar="NAME|FILE",
-                       help="settings preset: a name (`kartvo config show --help` lists them) or "
-                            "a TOML file of the --config shape"
-                            + (f" (default {default_preset})" if default_preset else ""))
+                       help=f"settings preset: a name ({names}) or a TOML file of the --config "
+                            "shape" + (f" (default {default_preset})" if default_preset else ""))
     p.add_argument("--config", action="append", default=[], metavar="FILE.toml",
                    help="settings file, one table per package ([vo], [lane], [retrieval], "
                         f"[map], [drive]){own}; repeatable, later files win")
