@@ -74,6 +74,10 @@ class _Bad(ValueError):
     """A value that does not fit its field's type (message without the key)."""
 
 
+class _Unsupported(_Bad):
+    """A field type that settings files cannot express (dict, arrays, callables ...)."""
+
+
 # ---- the section registry ----------------------------------------------------------------------
 
 @functools.cache
@@ -179,7 +183,9 @@ def coerce(tp: Any, value: Any) -> Any:
             try:
                 return coerce(a, value)
             except _Bad as e:
-                errors.append(str(e))
+                errors.append(e)
+        if errors and all(isinstance(e, _Unsupported) for e in errors):
+            raise errors[0]
         allowed = " or ".join(_describe(a) for a in inner) + (" or none" if type(None) in args
                                                              else "")
         raise _Bad(f"expected {allowed}, got {value!r}")
@@ -235,7 +241,7 @@ def coerce(tp: Any, value: Any) -> Any:
         else:
             items = [coerce(args[0], v) for v in value] if args else list(value)
         return tuple(items) if origin is tuple else items
-    raise _Bad(f"settings of type {_describe(tp)} cannot be set from a config file")
+    raise _Unsupported(f"settings of type {_describe(tp)} cannot be set from a config file")
 
 
 def coerce_field(cls: type, name: str, value: Any) -> Any:
@@ -256,6 +262,8 @@ def check_fields(obj: Any, error: type[KartvoError] = VOError,
         value = getattr(obj, name)
         try:
             fixed = coerce(tp, value)
+        except _Unsupported:
+            continue                      # a type no config file sets: the class's own business
         except _Bad as e:
             raise _error(error, f"{name}: {e}", path) from None
         if fixed is not value and (type(fixed) is not type(value) or fixed != value):
