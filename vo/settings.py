@@ -148,7 +148,17 @@ def field_types(cls: type) -> dict[str, Any]:
     """Field name -> resolved type annotation of a config dataclass."""
     import sys
 
-    hints = typing.get_type_hints(cls, globalns=vars(sys.modules[cls.__module__]))
+    globalns = vars(sys.modules[cls.__module__])
+    try:
+        hints = typing.get_type_hints(cls, globalns=globalns)
+    except Exception:  # noqa: BLE001 - e.g. a name imported only under TYPE_CHECKING
+        hints = {}
+        for f in dataclasses.fields(cls):
+            try:
+                hints[f.name] = (eval(f.type, globalns) if isinstance(f.type, str)  # noqa: S307
+                                 else f.type)
+            except Exception:  # noqa: BLE001 - unresolvable: not checked
+                hints[f.name] = Any
     return {f.name: hints.get(f.name, Any) for f in dataclasses.fields(cls) if f.init}
 
 
