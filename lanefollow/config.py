@@ -230,6 +230,9 @@ class LaneConfig:
                 bad(f"{lo_name} must be >= 0, got {lo}")
             if not lo < hi:
                 bad(f"{lo_name} ({lo}) must be below {hi_name} ({hi})")
+        if not all(float(v).is_integer() for v in self.side_canny):
+            # they become the side detector's canny_low/canny_high (lanefollow.offtrack)
+            bad(f"side_canny must be whole numbers, got {list(self.side_canny)}")
         at_least = {"blur_ksize": 0, "dilate_ksize": 0, "side_blur_ksize": 0, "clahe_tile": 1,
                     "hough_max_lines": 1, "max_fits": 1, "rival_fits": 0, "ridge_smooth": 0,
                     "kalman_bridge": 0, "hold_frames": 0}
