@@ -34,8 +34,13 @@ def _show(argv: list[str]) -> int:
     p.add_argument("-o", "--out", help="write the TOML here instead of printing it")
     args = p.parse_args(argv)
     apply_common(args)
-    if args.out is not None and Path(args.out).is_dir():
-        raise VOError("is a folder; -o wants a .toml file name", args.out)
+    if args.out is not None:
+        from vo.fileio import check_output_file
+
+        # a folder, a missing parent, or one of the config files read: an error before work
+        check_output_file(args.out, "-o", inputs=[*args.config,
+                                                  args.preset if args.preset and
+                                                  Path(args.preset).suffix else None])
     targets = S.section_targets()
     for name in args.section:
         S.section_class(name)          # unknown names are an error
