@@ -205,7 +205,7 @@ class VOConfig:
                     "orb_fast_threshold": 1, "min_inliers": 5,
                     "min_pnp_points": 4, "pnp_iterations": 1, "kf_min_points": 0,
                     "kf_max_gap": 1, "kf_critical_points": 0, "ba_iterations": 1, "ba_every": 1,
-                    "ground_min_points": 3, "max_lost": 0}
+                    "ground_min_points": 3, "max_lost": 0, "ba_anchors": 0}
         for name, lo in at_least.items():
             if getattr(self, name) < lo:
                 bad(f"{name} must be at least {lo}, got {getattr(self, name)}")
