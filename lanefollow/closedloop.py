@@ -80,7 +80,8 @@ class SimOptions:
     track: str = "utrack"
     laps: float = 1.0
     direction: str = "ccw"
-    seed: int = 1
+    seed: int = 1                      # nuisance seed (frame effects, vibration; world too
+    world_seed: int | None = None      # unless this is given: world nuisances from it)
     start_offset_m: float = 0.0        # + = right of the lane centre
     start_heading_deg: float = 0.0     # + = pointing right of the lane direction
     start_s: float = 0.0               # centre-line arc length of the start
@@ -176,10 +177,12 @@ def start_state(track: Any, opts: SimOptions) -> KartState:
 
 def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
                     lane_cfg: LaneConfig | None = None, show_progress: bool = False,
-                    rig: Any = None, perception: Any = None) -> SimResult:
+                    rig: Any = None, perception: Any = None,
+                    recorder: Any = None) -> SimResult:
     """One closed-loop run; see the module docstring. ``rig`` (a :class:`vo.sim.live.LiveRig`)
     may be passed to reuse its precomputed world between runs; ``perception`` (a callable
-    ``(centre, left, right) -> decision``) replaces the lane pipeline (controller tests)."""
+    ``(centre, left, right) -> decision``) replaces the lane pipeline (controller tests);
+    ``recorder`` (a started :class:`lanefollow.record.Recorder`) records every tick."""
     from lanefollow.pipeline import LanePipeline
     from vo.sim.live import LiveRig
 
@@ -192,8 +195,9 @@ def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
     if rig is None and not opts.render:
         rig = _Blind(opts)
     elif rig is None:
-        rig = LiveRig(opts.track, opts.seed, opts.nuisances, width=opts.width,
-                      height=opts.height, fps=opts.fps)
+        ws = opts.seed if opts.world_seed is None else opts.world_seed
+        rig = LiveRig(opts.track, ws, opts.nuisances, width=opts.width, height=opts.height,
+                      fps=opts.fps, frame_seed=opts.seed)
     track = rig.track
     sigma = 1 if opts.direction == "ccw" else -1
     truth = _Truth(track, sigma, track.ego_lane, opts.kart)
@@ -237,7 +241,8 @@ def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
             raise RuntimeError("simulated perception failure")
         return pipe(c, left, right)
 
-    ctl = Controller(decide, grabbers, link, dcfg, clock)
+    ctl = Controller(decide, grabbers, link, dcfg, clock,
+                     record=None if recorder is None else recorder.queue)
     cruise = opts.kart.speed_per_throttle * lcfg.throttle_turn
     max_time = opts.max_time_s or (opts.laps * lap_len / max(cruise, 0.3) * 1.5 + 5.0)
 
@@ -339,7 +344,7 @@ def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
                 ctl.watchdog()
                 watch()
                 nxt["wd"] += sched["wd"][1]
-            if laps_done >= opts.laps or t >= max_time:
+            if progress_s >= opts.laps * lap_len or t >= max_time:
                 break
             if ctl.state != ENGAGED and engaged_once and kart.s.v <= 1e-3:
                 stopped_since = t if stopped_since is None else stopped_since

@@ -46,12 +46,15 @@ class LiveRig:
     def __init__(self, track: str = "utrack", seed: int = 1, nuisances: str | Nuisances = "default",
                  preset: str = "kart", cameras: tuple[str, ...] = ("centre", "left", "right"),
                  width: int | None = None, height: int | None = None, fps: float = 30.0,
-                 speed: float = 2.0, vib_seconds: float = 1200.0) -> None:
+                 speed: float = 2.0, vib_seconds: float = 1200.0,
+                 frame_seed: int | None = None) -> None:
         self.track: Track = load_track(track)
         self.nuisances = nuisance_preset(nuisances)
         self.world: World = get_world(track, seed, self.nuisances)
         self.rig: list[CameraSpec] = make_rig(preset, tuple(cameras), width, height)
-        self.seed = int(seed)
+        # world nuisances (shadows, worn lines, tyre marks) come from ``seed``; the per-frame
+        # ones (glare, exposure, noise) and the vibration from ``frame_seed`` (default: seed)
+        self.seed = int(seed if frame_seed is None else frame_seed)
         self.fps = float(fps)
         self.speed = float(speed)
         n_vib = int(np.ceil(vib_seconds * fps)) + 1

@@ -1,0 +1,168 @@
+"""Closed-loop controller bench (issue 12).
+
+Two parts, both on the simulated kart with the production controller on a virtual CAN bus:
+
+* ``latency`` (default): one long closed-loop drive (``--minutes`` simulated, 30 FPS, 848x480,
+  default nuisances): camera-to-CAN latency p50/p99 (wall time from handing the newest frames to
+  perception until the command set is on the bus) and dropped ticks (ticks whose compute took
+  longer than the control period). The same run times the bare lane pipeline call inside the
+  tick, so the controller's own overhead is a ratio measured in the same run.
+* ``random``: ``--runs`` randomized starts (offset +-40 cm, heading +-15 deg, nuisance seed),
+  each ``--seconds`` long (three worlds: world-nuisance seeds 1-3; frame nuisances and
+  vibration seeded per run), optionally with the centre camera blinded for 1 s (``--blind-at``):
+  off-track events (must be 0), the deviation after the start transient, and how often the
+  off-track module steered while the centre camera was blind.
+
+    .venv/bin/python bench/drive_bench.py latency --minutes 10
+    .venv/bin/python bench/drive_bench.py random --runs 50 --seconds 6 --blind-at 0.3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lanefollow.closedloop import Fault, SimOptions, _Truth, run_closed_loop  # noqa: E402
+from lanefollow.controller import percentile  # noqa: E402
+from lanefollow.sim import KartParams  # noqa: E402
+
+
+def latency(args: argparse.Namespace) -> dict:
+    from lanefollow.config import load_config
+    from lanefollow.pipeline import LanePipeline
+    from vo.sim.live import LiveRig
+
+    rig = LiveRig("utrack", args.seed, "default", width=args.width, height=args.height,
+                  fps=args.fps)
+    cfg = load_config("kart", width=args.width, height=args.height)
+    pipe = LanePipeline(cfg, rig.camera("centre"))
+    bare: list[float] = []
+
+    def timed(c, left, right):
+        t0 = time.perf_counter()
+        d = pipe.decide(c, left, right)
+        bare.append((time.perf_counter() - t0) * 1e3)
+        return d
+
+    secs = args.minutes * 60.0
+    opts = SimOptions(laps=1e6, max_time_s=secs, width=args.width, height=args.height,
+                      fps=args.fps, seed=args.seed)
+    t0 = time.perf_counter()
+    res = run_closed_loop(opts, rig=rig, perception=timed, show_progress=True)
+    wall = time.perf_counter() - t0
+    r = res.report
+    comp = res.series["compute_ms"][res.series["state"] == "engaged"]
+    b = np.asarray(bare[-len(comp):]) if len(comp) else np.asarray(bare)
+    out = {"sim_minutes": round(r["sim_time_s"] / 60, 2), "ticks": r["ticks"],
+           "latency_ms_p50": r["latency_ms_p50"], "latency_ms_p99": r["latency_ms_p99"],
+           "dropped_ticks": r["dropped_ticks"], "period_ms": round(1e3 / args.fps, 2),
+           "pipeline_ms_p50": round(percentile(b, 50), 3),
+           "pipeline_ms_p99": round(percentile(b, 99), 3),
+           "overhead_ms_p50": round(percentile(comp - b[:len(comp)], 50), 3),
+           "tick_over_pipeline_p50": round(percentile(comp, 50) / percentile(b, 50), 3),
+           "laps": r["laps_completed"], "mae_deviation_cm": r["mae_deviation_cm"],
+           "off_track_events": r["off_track_events"], "wall_s": round(wall, 1),
+           "realtime_factor": round(r["sim_time_s"] / wall, 3), "final_state": r["final_state"]}
+    print("\n| metric | value |\n|---|---|")
+    for k, v in out.items():
+        print(f"| {k} | {v} |")
+    return out
+
+
+def _start(rng: np.random.Generator, track, offset_max: float, heading_max: float,
+           direction: str) -> tuple:
+    """A random start whose four tyres are inside the lane lines (rejection sampling: an
+    offset of 40 cm with 15 deg towards the line already has the front tyre on it)."""
+    from lanefollow.closedloop import start_state
+
+    truth = _Truth(track, 1 if direction == "ccw" else -1, track.ego_lane, KartParams())
+    rejected = 0
+    while True:
+        off = float(rng.uniform(-offset_max, offset_max))
+        hd = float(rng.uniform(-heading_max, heading_max))
+        st = start_state(track, SimOptions(start_offset_m=off, start_heading_deg=hd,
+                                           direction=direction))
+        if not truth.tyres_over(st.x, st.y, st.yaw):
+            return off, hd, rejected
+        rejected += 1
+
+
+def randomized(args: argparse.Namespace) -> dict:
+    from vo.sim.track import load_track
+
+    rng = np.random.default_rng(args.seed)
+    track = load_track("utrack")
+    rows = []
+    for k in range(args.runs):
+        direction = "ccw" if k % 2 == 0 else "cw"
+        off, hd, rej = _start(rng, track, 0.40, 15.0, direction)
+        nseed = int(rng.integers(1, 10_000))
+        faults = ()
+        if args.blind_at is not None:
+            faults = (Fault("blind", args.blind_at, 1.0, "centre"),)
+        opts = SimOptions(laps=1e6, max_time_s=args.seconds, start_offset_m=off,
+                          start_heading_deg=hd, seed=nseed, world_seed=1 + k % 3,
+                          direction=direction,
+                          width=args.width, height=args.height, faults=faults)
+        t0 = time.process_time()
+        res = run_closed_loop(opts)
+        r, s = res.report, res.series
+        blind = np.zeros(len(s["t"]), bool)
+        if faults:
+            blind = (s["t"] >= faults[0].t) & (s["t"] < faults[0].t + 1.0)
+        src = s["source"]
+        acted = int(np.sum(blind & np.char.startswith(src.astype(str), "offtrack")))
+        acted_all = int(np.sum(np.char.startswith(src.astype(str), "offtrack")))
+        late = s["t"] >= min(4.0, args.seconds * 0.7)
+        row = {"run": k, "direction": direction, "nuisance_seed": nseed,
+               "start_offset_cm": round(off * 100, 1), "start_heading_deg": round(hd, 1),
+               "rejected_starts": rej, "off_track_events": r["off_track_events"],
+               "max_deviation_cm": r["max_deviation_cm"],
+               "late_mae_cm": round(float(np.mean(np.abs(s["offset_m"][late])) * 100), 2),
+               "offtrack_ticks_while_blind": acted, "offtrack_ticks": acted_all,
+               "final_state": r["final_state"], "cpu_s": round(time.process_time() - t0, 1)}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    off_total = sum(x["off_track_events"] for x in rows)
+    summary = {"runs": len(rows), "off_track_events": off_total,
+               "runs_with_off_track": sum(x["off_track_events"] > 0 for x in rows),
+               "max_deviation_cm": max(x["max_deviation_cm"] for x in rows),
+               "late_mae_cm_median": float(np.median([x["late_mae_cm"] for x in rows])),
+               "runs_offtrack_acted_while_blind": sum(x["offtrack_ticks_while_blind"] > 0
+                                                      for x in rows),
+               "halted_runs": sum(x["final_state"] == "halted" for x in rows),
+               "rejected_starts": sum(x["rejected_starts"] for x in rows)}
+    print("\n| metric | value |\n|---|---|")
+    for k, v in summary.items():
+        print(f"| {k} | {v} |")
+    return {"summary": summary, "runs": rows}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("mode", nargs="?", default="latency", choices=("latency", "random"))
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--seconds", type=float, default=6.0)
+    p.add_argument("--blind-at", type=float, default=None)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--width", type=int, default=848)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--json", default=None, help="write the results here")
+    args = p.parse_args()
+    out = latency(args) if args.mode == "latency" else randomized(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
