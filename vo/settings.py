@@ -10,9 +10,10 @@
 
 A *section* is a package's frozen config dataclass: ``vo`` (:class:`vo.config.VOConfig`),
 ``lane`` (``lanefollow.config.LaneConfig``), ``retrieval``, ``map``, ``drive``. Sections are found
-through the ``kartvo.config_sections`` entry points (``name = "module:Class"``) and the built-in
-table :data:`BUILTIN_SECTIONS`, imported lazily; a section whose module is not installed is
-skipped (``vo`` never imports the packages above it).
+through the ``kartvo.config_sections`` entry points (``name = "module:Class"``, registered by each
+package in ``pyproject.toml``) and the built-in :data:`BUILTIN_SECTIONS` (``vo``'s own), imported
+lazily; a section whose module is not installed is skipped (``vo`` never imports the packages
+above it).
 
 Layers, the later one wins: the dataclass defaults, a preset, ``--config FILE.toml`` files in
 order, ``--set section.key=value`` options, then a command's own options (``--ratio`` ...).
@@ -55,14 +56,10 @@ log = logging.getLogger("vo.settings")
 
 SECTION_GROUP = "kartvo.config_sections"
 
-# Sections of this repository, by "module:Class" (strings: nothing above vo is imported unless a
-# section is used). Entry points in SECTION_GROUP add to or replace these.
+# vo's own section; the packages above register theirs as SECTION_GROUP entry points in
+# pyproject.toml (so vo never names them), imported only when a section is used.
 BUILTIN_SECTIONS: dict[str, str] = {
     "vo": "vo.config:VOConfig",
-    "lane": "lanefollow.config:LaneConfig",
-    "retrieval": "retrieval.config:RetrievalConfig",
-    "map": "mapping.config:MapConfig",
-    "drive": "lanefollow.drive_config:DriveConfig",
 }
 
 _TRUE = ("true", "1", "yes", "on")
