@@ -141,7 +141,9 @@ def calibrate(images: Sequence[str | Path], board: tuple[int, int] = (9, 6),
                      *s, *size)
         views.append((f, c))
     if len(views) < min_views:
-        raise VOError(f"only {len(views)} usable board view(s); need at least {min_views}",
+        extra = f" ({len(no_board)} images without a {board[0]}x{board[1]} board: {hint})" \
+            if no_board else ""
+        raise VOError(f"only {len(views)} usable board view(s); need at least {min_views}{extra}",
                       Path(files[0]).parent)
     obj = board_points(board, square)
     obj_pts = [obj] * len(views)

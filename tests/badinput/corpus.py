@@ -242,6 +242,13 @@ case("traj-seq-poses-count", "odometry {d}/seq -o {d}/t.txt",
 case("traj-seq-poses-nan", "odometry {d}/seq -o {d}/t.txt",
      b.seq_folder(**{"poses.txt": b.kitti_text(4).replace("0.100", "nan")}), "poses.txt",
      "non-finite")
+case("traj-seq-tum-gt-unsorted", "odometry {d}/seq -o {d}/t.txt",
+     {k: v for k, v in b.seq_folder(**{"groundtruth.txt": "\n".join(reversed(
+         b.tum_text(4).splitlines())) + "\n"}).items() if not k.endswith("poses.txt")},
+     "groundtruth.txt", "not sorted")
+case("traj-seq-tum-gt-png", "odometry {d}/seq -o {d}/t.txt",
+     {k: v for k, v in b.seq_folder(**{"groundtruth.txt": b.png()}).items()
+      if not k.endswith("poses.txt")}, "groundtruth.txt", "not a trajectory")
 case("traj-seq-times-text", "odometry {d}/seq -o {d}/t.txt",
      b.seq_folder(**{"times.txt": "a\nb\nc\nd\n"}), "times.txt", "not a number")
 
@@ -527,3 +534,60 @@ case("out-eval-json-over-gt", "eval {d}/gt.txt {d}/est.txt --json {d}/gt.txt", E
      "gt.txt")
 case("out-compare-into-source", "compare {d}/seq -o {d}/seq", SEQ, "seq")
 case("out-sim-over-user-folder", "sim render --frames 2 -o {d}/outdir", OUT_DIR, "outdir")
+
+# ---- commands of other packages (skipped until their module exists) ---------------------------
+G2O = "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\nVERTEX_SE3:QUAT 1 1 0 0 0 0 0 1\n" \
+      "EDGE_SE3:QUAT 0 1 1 0 0 0 0 0 1 " + " ".join(["1"] + ["0"] * 5 + ["1"] + ["0"] * 4 + ["1"]
+                                                   + ["0"] * 3 + ["1"] + ["0"] * 2 + ["1", "0",
+                                                                                     "1"]) + "\n"
+for gid, (content, why) in {"empty": ("", "g.g2o"), "garbage": ("hello world\n", "g.g2o"),
+                            "png": (b.png(), "g.g2o"),
+                            "vertex-short": ("VERTEX_SE3:QUAT 0 0 0\n", "g.g2o"),
+                            "edge-unknown-vertex": (G2O.replace("EDGE_SE3:QUAT 0 1",
+                                                                "EDGE_SE3:QUAT 0 7"), "g.g2o"),
+                            }.items():
+    case(f"g2o-{gid}-optimise", "optimise {d}/g.g2o -o {d}/t.txt", {"g.g2o": content}, why,
+         needs="mapping.cli_graph")
+case("out-optimise-is-folder", "optimise {d}/g.g2o -o {d}/outdir", merge({"g.g2o": G2O}, OUT_DIR),
+     "outdir", needs="mapping.cli_graph")
+case("out-optimise-parent-missing", "optimise {d}/g.g2o -o {d}/nodir/t.txt", {"g.g2o": G2O},
+     "nodir", needs="mapping.cli_graph")
+for tid in ("png", "tum-7-cols", "empty"):
+    content, why = BAD_TRAJ[tid]
+    case(f"traj-{tid}-view", "view {d}/bad.txt -o {d}/v.png", {"bad.txt": content}, "bad.txt",
+         why, needs="mapping.cli_graph")
+case("out-view-is-folder", "view {d}/gt.txt -o {d}/outdir", merge(GOOD_TUM, OUT_DIR), "outdir",
+     needs="mapping.cli_graph")
+case("out-view-parent-missing", "view {d}/gt.txt -o {d}/nodir/v.png", GOOD_TUM, "nodir",
+     needs="mapping.cli_graph")
+case("view-points-bad", "view {d}/gt.txt --points {d}/p.ply -o {d}/v.png",
+     merge(GOOD_TUM, {"p.ply": "not a ply\n"}), "p.ply", needs="mapping.cli_graph")
+for cid, (extra, files, why) in {
+    "toml-syntax": ("--config {d}/c.toml", {"c.toml": "[vo\nratio = 1\n"}, "c.toml"),
+    "toml-unknown-section": ("--config {d}/c.toml", {"c.toml": "[nosuch]\nx = 1\n"}, "nosuch"),
+    "set-unknown-key": ("--set vo.no_such=1", {}, "no_such"),
+    "set-bad-bool": ("--set lane.far_straight=maybe", {}, "far_straight"),
+    "set-bad-int": ("--set lane.refine_steps=2.9", {}, "refine_steps"),
+    "set-klt-negative": ("--set vo.klt_window=-5", {}, "klt_window"),
+    "preset-unknown": ("--preset nosuch", {}, "nosuch"),
+    "config-missing": ("--config {d}/none.toml", {}, "none.toml"),
+}.items():
+    case(f"config-show-{cid}", f"config show {extra}", files, why, needs="vo.commands.config")
+case("out-config-show-is-folder", "config show -o {d}/outdir", OUT_DIR, "outdir",
+     needs="vo.commands.config")
+case("arg-config-unknown-sub", "config frobnicate", {}, "frobnicate", needs="vo.commands.config")
+# (not yet: `drive --sim --duration -1` runs the whole simulation, `--fps 0` names rate_hz,
+#  `optimise -o` over its own graph and `config show -o` into a missing folder are accepted)
+for aid, (extra, why) in {"laps-text": ("--sim --laps many", "--laps"),
+                          "can-spec-bad": ("--can nonsense", "nonsense"),
+                          "fault-bad": ("--sim --fault explode", "explode"),
+                          "drive-set-unknown": ("--sim --drive-set no_such=1", "no_such")}.items():
+    case(f"arg-drive-{aid}", f"drive {extra}", {}, why, needs="lanefollow.drive_cli",
+         timeout=30)
+case("out-drive-record-is-file", "drive --sim --record {d}/afile", {"afile": "x\n"}, "afile",
+     needs="lanefollow.drive_cli", timeout=30)
+case("out-drive-report-parent-missing", "drive --sim --report {d}/nodir/r.json", {}, "nodir",
+     needs="lanefollow.drive_cli", timeout=30)
+case("arg-can-unknown-sub", "can frobnicate", {}, "frobnicate", needs="lanefollow.drive_cli")
+case("arg-can-spec-bad", "can monitor --can nonsense --duration 0.1", {}, "nonsense",
+     needs="lanefollow.drive_cli")

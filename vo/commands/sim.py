@@ -56,15 +56,16 @@ def _render(argv: list[str]) -> int:
     apply_common(args)
     if args.frames is not None and args.frames <= 0:
         raise VOError(f"--frames must be positive, got {args.frames}")
-    for opt in ("laps", "fps", "speed"):
+    for opt, what in (("laps", "lap count"), ("fps", "fps"), ("speed", "speed")):
         v = getattr(args, opt)
         if not (math.isfinite(v) and v > 0):
-            raise VOError(f"--{opt} must be a positive number, got {v}")
-    for opt in ("width", "height"):
-        v = getattr(args, opt)
-        if v is not None and v < MIN_RENDER_SIDE:
-            raise VOError(f"--{opt} {v} is too small: a render needs at least "
-                          f"{MIN_RENDER_SIDE} px (a 3x2 image holds no lane or texture)")
+            raise VOError(f"--{opt}: {what} must be positive, got {v:g}")
+    small = [o for o in ("width", "height")
+             if getattr(args, o) is not None and getattr(args, o) < MIN_RENDER_SIDE]
+    if small:
+        asked = f"{args.width or 'default'}x{args.height or 'default'}"
+        raise VOError(f"--{small[0]} {getattr(args, small[0])}: image size {asked} too small; a "
+                      f"render needs at least {MIN_RENDER_SIDE} px a side")
     if (args.width is None) != (args.height is None):
         log.info("only one of --width/--height given: the other keeps the camera's aspect")
     from vo.fileio import check_output_dir
