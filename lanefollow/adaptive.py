@@ -45,6 +45,8 @@ class Band:
     side: int           # +1 left of the bottom centre, -1 right
     cnr: float = 0.0    # contrast to noise: the band's median level above the background over
     #                     the background's robust spread (scores the channel)
+    bend: float = 0.0   # signed px: where the band's far end lies right (+) of its near straight
+    #                     part extended (the lane bends that way ahead); 0 when it does not go on
 
 
 def _fit(y: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -176,7 +178,9 @@ def bands(prep: Prepared, tol: float, min_contrast: float = MIN_CONTRAST) -> lis
         j = int(np.argmin(d))
         side = 1 if pts[j, 0] < cx else -1
         cnr = (float(np.median(marks[y0:y0 + bh, x0:x0 + bw][sub])) - bg) / noise
-        out.append(Band(seg, k, rms, float(d[j]), side, cnr))
+        far = pts[int(np.argmin(pts[:, 1]))]
+        bend = far[0] - _x_at(seg, float(far[1])) if far[1] < seg[3] - 1.0 else 0.0
+        out.append(Band(seg, k, rms, float(d[j]), side, cnr, float(bend)))
     return out
 
 
@@ -214,7 +218,7 @@ def ego_pair(cands: list[Band], prior: tuple[Segment | None, Segment | None] | N
 # --- the adaptive default (preset "auto") ---------------------------------------------------
 
 WIDE_MAX_WIDTH = 320    # images at most this wide: a small wide-angle RC camera (`wide` preset)
-CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green")
+CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green", "white_yellow")
 POLARITY = {"dark": "dark on light"}
 RECHECK = 50            # frames between re-checks of the channel choice ...
 FIRST = 5               # ... after scoring each of the first frames
@@ -266,12 +270,14 @@ class AdaptiveDetector:
         self.cfg_in = cfg
         self.cfg: LaneConfig | None = None
         self.profile = ""
-        self.channel = "white"
+        self.channels = {"left": "white", "right": "white"}
+        self.side_scores: dict[str, dict[str, float]] = {"left": {}, "right": {}}
         self.frames = 0
         self.switches = 0
         self.scores: dict[str, float] = {}
         self._pre: dict[str, object] = {}
         self._kart = None
+        self.last: tuple[Band | None, Band | None] = (None, None)
 
     # -- wide profile: traced bands ---------------------------------------------------------
     def _prep(self, image: np.ndarray, channel: str) -> Prepared:
@@ -291,17 +297,41 @@ class AdaptiveDetector:
         cands = bands(prep, self.cfg.straight_tol_px, self.cfg.ridge_min_contrast)
         return ego_pair(cands, prior, prep.image_size[0], 0.06 * prep.image_size[0])
 
-    def _score(self, image: np.ndarray) -> dict[str, float]:
-        """Per channel: the ego bands' length times their contrast to noise (tape is long and
-        stands out of a uniform floor in its channel; floor texture in a wrong channel gives
-        short or dull bands)."""
-        out = {}
+    def _score(self, image: np.ndarray) -> dict[str, dict[str, float]]:
+        """Per side and channel: the ego band's length times its contrast to noise (tape is
+        long and stands out of a uniform floor in its channel; floor texture in a wrong channel
+        gives short or dull bands). Per side: a road mat's yellow centre line and white edge
+        need different channels."""
+        out: dict[str, dict[str, float]] = {"left": {}, "right": {}}
         for ch in CHANNELS:
-            pair = self._trace(image, ch, None)
-            out[ch] = float(sum(math.hypot(b.segment[2] - b.segment[0],
-                                           b.segment[3] - b.segment[1]) * b.cnr
-                                for b in pair if b is not None))
+            for side, b in zip(("left", "right"), self._trace(image, ch, None), strict=True):
+                out[side][ch] = 0.0 if b is None else float(
+                    math.hypot(b.segment[2] - b.segment[0], b.segment[3] - b.segment[1]) * b.cnr)
         return out
+
+    @property
+    def channel(self) -> str:
+        lc, rc = self.channels["left"], self.channels["right"]
+        return lc if lc == rc else f"{lc} (left) / {rc} (right)"
+
+    def _choose(self, image: np.ndarray) -> None:
+        new = self._score(image)
+        for side in ("left", "right"):
+            # scores accumulate with forgetting: one odd frame does not decide the run
+            acc = self.side_scores[side]
+            for k, v in new[side].items():
+                acc[k] = FORGET * acc.get(k, 0.0) + v
+            best = max(acc, key=lambda k: acc[k])
+            cur = self.channels[side]
+            if self.frames <= FIRST:
+                # white (the common marking) unless another channel clearly wins
+                self.channels[side] = best if acc[best] > SWITCH * acc.get("white", 0.0) \
+                    else "white"
+            elif best != cur and acc[best] > SWITCH * acc.get(cur, 0.0):
+                self.channels[side] = best
+                self.switches += 1
+        self.scores = {k: self.side_scores["left"].get(k, 0.0)
+                       + self.side_scores["right"].get(k, 0.0) for k in CHANNELS}
 
     def detect(self, image: np.ndarray | None, prior: object | None = None) -> object:
         from lanefollow.boundaries import LaneBoundaries, LaneDetector, check_image
@@ -322,20 +352,18 @@ class AdaptiveDetector:
             # larger cameras: the kart settings as they are (their figures stay unchanged)
             return self._kart.detect(image, prior)  # type: ignore[arg-type]
         if self.frames <= FIRST or self.frames % RECHECK == 0:
-            new = self._score(image)
-            # scores accumulate with forgetting: one odd frame does not decide the run
-            self.scores = {k: FORGET * self.scores.get(k, 0.0) + v for k, v in new.items()}
-            best = max(self.scores, key=lambda k: self.scores[k])
-            if self.frames <= FIRST:
-                self.channel = best
-            elif best != self.channel and self.scores[best] > SWITCH * self.scores.get(
-                    self.channel, 0.0):
-                self.channel = best
-                self.switches += 1
+            self._choose(image)
         pr = None
         if prior is not None:
             pr = (getattr(prior, "left", None), getattr(prior, "right", None))
-        left, right = self._trace(image, self.channel, pr)
+        lc, rc = self.channels["left"], self.channels["right"]
+        left, right = self._trace(image, lc, pr)
+        if rc != lc:
+            right = self._trace(image, rc, pr)[1]
+            if (left is not None and right is not None
+                    and _close(left.segment, right.segment, 2.0)):
+                right = None
+        self.last = (left, right)
         roi_h = max(1.0, (self.cfg.roi_bottom - self.cfg.roi_top) * h)
         conf = [min(1.0, b.rows / (0.5 * roi_h)) for b in (left, right) if b is not None]
         why = "; ".join(f"{nm}: " + ("none" if b is None else f"band on {b.rows} rows, "
@@ -349,8 +377,10 @@ class AdaptiveDetector:
     def adaptation(self) -> Adaptation:
         cfg = self.cfg or self.cfg_in
         ch = self.channel if self.profile == "wide" else cfg.channel
-        return Adaptation(self.profile or "unresolved", ch,
-                          POLARITY.get(ch, "light on dark"), (cfg.roi_top, cfg.roi_bottom),
+        pol = sorted({POLARITY.get(c, "light on dark") for c in (
+            self.channels.values() if self.profile == "wide" else (ch,))})
+        return Adaptation(self.profile or "unresolved", ch, " / ".join(pol),
+                          (cfg.roi_top, cfg.roi_bottom),
                           self.frames, self.switches, dict(self.scores))
 
 
