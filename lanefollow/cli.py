@@ -226,7 +226,8 @@ def steer_series(source: str | Path, cfg: LaneConfig, max_frames: int | None = N
         idx = np.clip(out["index"], 0, len(lat["curvature_1pm"]) - 1)
         out["ideal"] = ideal_steer(lat["curvature_1pm"][idx], cfg.wheelbase_cm / 100.0,
                                    cfg.max_wheel_angle_deg)
-        out["lateral_offset_cm"] = lat["lateral_offset_cm"][idx]
+        if "lateral_offset_cm" in lat:
+            out["lateral_offset_cm"] = lat["lateral_offset_cm"][idx]
     return out
 
 

@@ -3,7 +3,6 @@ and writing detections / overlays. The edges of the package: everything else is 
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -335,15 +334,17 @@ class Annotator:
 
 
 def read_lateral(rec: Path) -> dict[str, np.ndarray] | None:
-    """groundtruth/lateral.csv of a kart recording as arrays, or None."""
+    """groundtruth/lateral.csv of a kart recording as arrays, or None (a malformed file raises
+    :class:`vo.errors.VOError` naming it and the line)."""
+    from vo.sources.kartlog import read_csv_columns
+
     f = rec / "groundtruth" / "lateral.csv"
     if not f.is_file():
         return None
-    with open(f, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
+    cols = read_csv_columns(f)
+    if not cols or not len(next(iter(cols.values()))):
         return None
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    return cols
 
 
 def write_json(path: str | Path, obj: Any) -> None:

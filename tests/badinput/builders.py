@@ -173,3 +173,49 @@ def chessboard(board: tuple[int, int] = (9, 6), sq: int = 24, seed: int = 0) -> 
     out = cv2.warpPerspective(img, cv2.getPerspectiveTransform(src, dst), (w, h),
                               borderValue=255)
     return cv2.imencode(".png", out)[1].tobytes()
+
+
+KITTI_CALIB = "P0: 80 0 47.5 0 0 80 31.5 0 0 0 1 0\n"
+
+
+def kitti_seq(image: bytes | None = None, **override: Content) -> dict[str, Content]:
+    """kit/sequences/00/: the official KITTI odometry layout (image_0, calib.txt, times.txt,
+    poses/00.txt)."""
+    files: dict[str, Content] = {f"kit/sequences/00/image_0/{i:06d}.png":
+                                 (png(i) if image is None else image) for i in range(4)}
+    files["kit/sequences/00/calib.txt"] = KITTI_CALIB
+    files["kit/sequences/00/times.txt"] = "".join(f"{0.1 * i:.1f}\n" for i in range(4))
+    files["kit/poses/00.txt"] = kitti_text(4)
+    files.update({f"kit/{k}": v for k, v in override.items()})
+    return files
+
+
+def tum_rgbd(image: bytes | None = None, **override: Content) -> dict[str, Content]:
+    """fr1/: the official TUM RGB-D layout (rgb.txt, rgb/, groundtruth.txt, a calibration)."""
+    files: dict[str, Content] = {f"fr1/rgb/{i}.png": (png(i) if image is None else image)
+                                 for i in range(4)}
+    files["fr1/rgb.txt"] = "# timestamp filename\n" + "".join(
+        f"{0.1 * i:.3f} rgb/{i}.png\n" for i in range(4))
+    files["fr1/groundtruth.txt"] = tum_text(8, 0.05)
+    files["fr1/intrinsics.json"] = intrinsics()
+    files.update({f"fr1/{k}": v for k, v in override.items()})
+    return files
+
+
+EUROC_SENSOR = ("sensor_type: camera\ncamera_model: pinhole\nintrinsics: [80, 80, 47.5, 31.5]\n"
+                "distortion_model: radial-tangential\ndistortion_coefficients: [0, 0, 0, 0]\n"
+                "resolution: [96, 64]\nT_BS:\n  cols: 4\n  rows: 4\n  data: [1, 0, 0, 0, 0, 1, 0,"
+                " 0, 0, 0, 1, 0, 0, 0, 0, 1]\n")
+
+
+def euroc(image: bytes | None = None, **override: Content) -> dict[str, Content]:
+    """mh/mav0/cam0/: the EuRoC / ASL layout (data.csv, data/, sensor.yaml)."""
+    ts = [1_000_000_000 + 50_000_000 * i for i in range(4)]
+    files: dict[str, Content] = {f"mh/mav0/cam0/data/{t}.png": (png(i) if image is None
+                                                                else image)
+                                 for i, t in enumerate(ts)}
+    files["mh/mav0/cam0/data.csv"] = "#timestamp [ns],filename\n" + "".join(
+        f"{t},{t}.png\n" for t in ts)
+    files["mh/mav0/cam0/sensor.yaml"] = EUROC_SENSOR
+    files.update({f"mh/mav0/{k}": v for k, v in override.items()})
+    return files

@@ -591,3 +591,61 @@ case("out-drive-report-parent-missing", "drive --sim --report {d}/nodir/r.json",
 case("arg-can-unknown-sub", "can frobnicate", {}, "frobnicate", needs="lanefollow.drive_cli")
 case("arg-can-spec-bad", "can monitor --can nonsense --duration 0.1", {}, "nonsense",
      needs="lanefollow.drive_cli")
+
+# ---- the official dataset layouts: KITTI, TUM RGB-D, EuRoC ----------------------------------
+READERS = {"kitti": ("kit", b.kitti_seq, "000000.png"), "tum": ("fr1", b.tum_rgbd, "0.png"),
+           "euroc": ("mh", b.euroc, "1000000000.png")}
+for rname, (root, make, first) in READERS.items():
+    for kind in ("zero-byte", "truncated", "tiny-3x2", "huge-header"):
+        case(f"img-{kind}-odometry-{rname}", f"odometry {{d}}/{root} -o {{d}}/t.txt",
+             make(BAD_IMAGES[kind]), first, IMG_PROBLEM[kind])
+    case(f"out-odometry-over-{rname}-image", f"odometry {{d}}/{root} -o {{d}}/{root}/x.png",
+         merge(make(), {f"{root}/x.png": b.png(9)}), "x.png")
+    case(f"lane-detect-{rname}-bad-images", f"lane detect {{d}}/{root} -o {{d}}/det.json",
+         make(BAD_IMAGES["truncated"]), first, "cannot")
+case("kitti-calib-11", "odometry {d}/kit -o {d}/t.txt",
+     b.kitti_seq(**{"sequences/00/calib.txt": "P0: 1 2 3\n"}), "calib.txt", "p0")
+case("kitti-calib-binary", "odometry {d}/kit -o {d}/t.txt",
+     b.kitti_seq(**{"sequences/00/calib.txt": b"\xff\xfe\x00"}), "calib.txt")
+case("kitti-times-short", "odometry {d}/kit -o {d}/t.txt",
+     b.kitti_seq(**{"sequences/00/times.txt": "0\n0.1\n"}), "times.txt", "timestamps")
+case("kitti-poses-short", "odometry {d}/kit -o {d}/t.txt",
+     b.kitti_seq(**{"poses/00.txt": b.kitti_text(2)}), "00.txt", "poses")
+case("kitti-poses-png", "odometry {d}/kit -o {d}/t.txt",
+     b.kitti_seq(**{"poses/00.txt": b.png()}), "00.txt", "not a trajectory")
+case("kitti-names-not-numbers", "odometry {d}/kit -o {d}/t.txt",
+     {k.replace("/000000.png", "/first.png"): v for k, v in b.kitti_seq().items()},
+     "image_0", "frame numbers")
+case("tum-rgb-list-text", "odometry {d}/fr1 -o {d}/t.txt",
+     b.tum_rgbd(**{"rgb.txt": "a b\nc d\n"}), "rgb.txt")
+case("tum-rgb-list-binary", "odometry {d}/fr1 -o {d}/t.txt",
+     b.tum_rgbd(**{"rgb.txt": b"\xff\xfe\x00"}), "rgb.txt")
+case("tum-rgb-list-missing-image", "odometry {d}/fr1 -o {d}/t.txt",
+     b.tum_rgbd(**{"rgb.txt": "0.0 rgb/nope.png\n"}), "nope.png")
+case("tum-gt-unsorted", "odometry {d}/fr1 -o {d}/t.txt",
+     b.tum_rgbd(**{"groundtruth.txt": "\n".join(reversed(b.tum_text(8, 0.05).splitlines()))
+                   + "\n"}), "groundtruth.txt", "not sorted")
+case("tum-gt-nan", "odometry {d}/fr1 -o {d}/t.txt",
+     b.tum_rgbd(**{"groundtruth.txt": b.tum_text(8, 0.05).replace("0.500 0 ", "nan 0 ")}),
+     "groundtruth.txt", "non-finite")
+case("euroc-sensor-omni", "odometry {d}/mh -o {d}/t.txt",
+     b.euroc(**{"cam0/sensor.yaml": b.EUROC_SENSOR.replace("pinhole", "omni")}), "sensor.yaml",
+     "camera_model")
+case("euroc-data-csv-text", "odometry {d}/mh -o {d}/t.txt",
+     b.euroc(**{"cam0/data.csv": "#t,f\nabc,1.png\n"}), "data.csv")
+case("euroc-data-csv-binary", "odometry {d}/mh -o {d}/t.txt",
+     b.euroc(**{"cam0/data.csv": b"\xff\xfe\x00\x01"}), "data.csv")
+case("euroc-gt-garbled", "odometry {d}/mh -o {d}/t.txt",
+     b.euroc(**{"state_groundtruth_estimate0/data.csv": "#t,x\n1,2\nfoo,bar\n"}), "data.csv")
+case("rec-lateral-garbled-lane-steer", "lane steer {d}/rec",
+     b.recording(**{"groundtruth/lateral.csv": "index,timestamp,lateral_offset_cm\n0,0,left\n"}),
+     "lateral.csv", "line 2")
+case("rec-lateral-binary-lane-steer", "lane steer {d}/rec",
+     b.recording(**{"groundtruth/lateral.csv": b"\xff\xfe\x00\x01"}), "lateral.csv")
+case("ok-rec-lateral-without-offset", "lane steer {d}/rec -q",
+     b.recording(**{"groundtruth/lateral.csv": "index,timestamp,curvature_1pm\n" + "".join(
+         f"{i},{0.1 * i:.1f},0.01\n" for i in range(4))}), rc=0)
+case("synthetic-unknown-track", "odometry synthetic:moon -o {d}/t.txt", {}, "moon")
+case("synthetic-bad-option", "odometry synthetic:utrack?frames=abc -o {d}/t.txt", {}, "frames")
+case("out-odometry-synthetic-is-folder", "odometry synthetic:utrack -o {d}/outdir", OUT_DIR,
+     "outdir", "folder")

@@ -35,6 +35,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera
 from vo.errors import VOError
+from vo.sources.base import read_error
 from vo.sources.imageio import (
     ImageSequence,
     find_calibration,
@@ -65,7 +66,7 @@ def _json_lines(path: Path) -> list[tuple[int, object]]:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
-        raise VOError(f"cannot read: {e.__class__.__name__}", path) from None
+        raise VOError(f"cannot read: {read_error(e)}", path) from None
     out = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():

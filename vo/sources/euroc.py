@@ -24,6 +24,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera, parse_yaml
 from vo.errors import VOError
+from vo.sources.base import read_error
 from vo.sources.folder import GT_MAX_DT, GT_MAX_GAP
 from vo.sources.imageio import ImageSequence, pick_camera, reject_unknown_options
 from vo.trajectory import Trajectory, quat_to_rot
@@ -47,14 +48,14 @@ def _read_csv_rows(path: Path) -> list[list[str]]:
         with path.open(newline="", encoding="utf-8") as f:
             return [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
     except (OSError, UnicodeDecodeError, csv.Error) as e:
-        raise VOError(f"cannot read: {e.__class__.__name__}", path) from None
+        raise VOError(f"cannot read: {read_error(e)}", path) from None
 
 
 def _t_bs(sensor_yaml: Path) -> np.ndarray:
     try:
         d = parse_yaml(sensor_yaml.read_text(encoding="utf-8"), sensor_yaml)
     except (OSError, UnicodeDecodeError) as e:
-        raise VOError(f"cannot read: {e.__class__.__name__}", sensor_yaml) from None
+        raise VOError(f"cannot read: {read_error(e)}", sensor_yaml) from None
     tbs = d.get("T_BS") if isinstance(d, dict) else None
     data = tbs.get("data") if isinstance(tbs, dict) else tbs
     if data is None:

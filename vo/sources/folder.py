@@ -28,6 +28,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera
 from vo.errors import VOError
+from vo.sources.base import read_error
 from vo.sources.imageio import (
     ImageSequence,
     list_images,
@@ -53,7 +54,7 @@ def read_times(path: Path) -> np.ndarray:
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as e:
-        raise VOError(f"cannot read timestamps: {e.__class__.__name__}", path) from None
+        raise VOError(f"cannot read timestamps: {read_error(e)}", path) from None
     for lineno, line in enumerate(lines, start=1):
         s = line.strip()
         if not s or s.startswith("#"):
@@ -75,7 +76,7 @@ def read_frames_csv(path: Path) -> dict[int, float]:
         with path.open(newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
     except (OSError, UnicodeDecodeError, csv.Error) as e:
-        raise VOError(f"cannot read frames.csv: {e.__class__.__name__}", path) from None
+        raise VOError(f"cannot read frames.csv: {read_error(e)}", path) from None
     for lineno, row in enumerate(rows, start=1):
         if not row or row[0].strip().startswith("#"):
             continue

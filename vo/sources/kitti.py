@@ -22,6 +22,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera, camera_from_kitti_text
 from vo.errors import VOError
+from vo.sources.base import read_error
 from vo.sources.folder import frame_numbers, gt_from_kitti_poses, read_times
 from vo.sources.imageio import (
     ImageSequence,
@@ -94,7 +95,7 @@ def open(path: Path, camera: PinholeCamera | str | Path | None = None, *,
         try:
             text = calib.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as e:
-            raise VOError(f"cannot read: {e.__class__.__name__}", calib) from None
+            raise VOError(f"cannot read: {read_error(e)}", calib) from None
         cam_model = camera_from_kitti_text(text, calib, first_image_size(files), f"P{cam}")
     else:
         cam_model = pick_camera(camera, files, seq)

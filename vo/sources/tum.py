@@ -24,6 +24,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera
 from vo.errors import VOError
+from vo.sources.base import read_error
 from vo.sources.folder import gt_from_tum
 from vo.sources.imageio import (
     ImageSequence,
@@ -54,7 +55,7 @@ def read_list(path: Path) -> tuple[np.ndarray, list[str]]:
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as e:
-        raise VOError(f"cannot read: {e.__class__.__name__}", path) from None
+        raise VOError(f"cannot read: {read_error(e)}", path) from None
     times: list[float] = []
     names: list[str] = []
     for lineno, line in enumerate(lines, start=1):
