@@ -64,10 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--recording", type=Path, default=None)
+    p.add_argument("--preset", default="auto")
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
     data = frames(args.recording, args.frames)
-    cfg = load_config("kart")
+    cfg = load_config(args.preset)
     pipe = LanePipeline(cfg)
     for c, left, right in data[:3]:  # warm up
         pipe.decide(c, left, right)
@@ -113,7 +114,36 @@ def main(argv: list[str] | None = None) -> int:
           f"measures; other jobs on the machine inflate both)")
     print(f"whole decision per frame: median {statistics.median(per):.2f} ms, "
           f"p90 {np.percentile(per, 90):.2f} ms, max {max(per):.2f} ms (absolute, this run)")
+    print(f"preset {args.preset}: whole 3-camera decision {t_all / t_bare:.2f}x the bare chain; "
+          f"target <= 1.3x: {'met' if t_all / t_bare <= 1.3 else 'NOT met'}")
+    wide(args.frames, args.preset)
     return 0
+
+
+def wide(n: int, preset: str) -> None:
+    """The adaptive default on small wide-angle frames (rendered indoor scenes, 160x120)."""
+    from lanefollow.boundaries import LaneDetector
+    from vo.sim.indoor import IndoorScene
+
+    imgs = []
+    for style in ("white_granite", "blue_tape", "road_mat"):
+        sc = IndoorScene(style, seed=7)
+        imgs += [sc.render(*sc.pose_at(i * sc.length() / n)) for i in range(n)]
+    det = LaneDetector(load_config(preset))
+    for im in imgs[:3]:
+        det.detect(im)
+        bare_primitives(im)
+    times: dict[str, list[float]] = {"bare": [], "auto": []}
+    for _ in range(3):
+        for im in imgs:
+            for k, fn in (("bare", bare_primitives), ("auto", det.detect)):
+                t0 = time.perf_counter()
+                fn(im)
+                times[k].append((time.perf_counter() - t0) * 1000.0)
+    tb, ta = (statistics.median(times[k]) for k in ("bare", "auto"))
+    print(f"wide-angle 160x120 ({len(imgs)} rendered indoor frames, preset {preset}): bare chain "
+          f"{tb:.3f} ms, centre detection {ta:.3f} ms = {ta / tb:.2f}x (one camera; channel "
+          f"re-checks every 50 frames included)")
 
 
 if __name__ == "__main__":

@@ -49,37 +49,35 @@ class Band:
     #                     part extended (the lane bends that way ahead); 0 when it does not go on
 
 
-def _fit(y: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, float]:
-    a = np.polyfit(y, x, 1)
-    return a, float(np.sqrt(np.mean((np.polyval(a, y) - x) ** 2)))
-
-
 def near_straight(y: np.ndarray, x: np.ndarray, tol: float, min_rows: int,
                   ) -> tuple[int, np.ndarray, float] | None:
-    """Longest run of rows from the near end (``y`` descending) whose centres a straight line
-    fits within ``tol`` px everywhere: (rows, line x = a0 y + a1, rms) or None."""
+    """Longest run of samples from the near end (first) whose centres a straight line
+    x = a0 y + a1 fits within ``tol`` px everywhere, growing until the first length that does
+    not fit: (samples, (a0, a1), rms) or None. All prefix fits at once from cumulative sums."""
     n = len(y)
     if n < min_rows:
         return None
-    best = None
-    k = min_rows
-    while k <= n:
-        a, rms = _fit(y[:k], x[:k])
-        if np.max(np.abs(np.polyval(a, y[:k]) - x[:k])) > tol:
-            break
-        best = (k, a, rms)
-        k = k + max(1, k // 8)
-    if best is not None and best[0] < n:
-        # refine the end between the last good and the first bad length
-        lo, hi = best[0], min(n, k)
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            a, rms = _fit(y[:mid], x[:mid])
-            if np.max(np.abs(np.polyval(a, y[:mid]) - x[:mid])) <= tol:
-                lo, best = mid, (mid, a, rms)
-            else:
-                hi = mid
-    return best
+    y = np.asarray(y, np.float64)
+    x = np.asarray(x, np.float64)
+    yc = y - y[0]                      # conditioning
+    k = np.arange(1, n + 1, dtype=np.float64)
+    sy, sx = np.cumsum(yc), np.cumsum(x)
+    syy, sxy = np.cumsum(yc * yc), np.cumsum(yc * x)
+    den = k * syy - sy * sy
+    with np.errstate(all="ignore"):
+        a0 = np.where(np.abs(den) > 1e-12, (k * sxy - sy * sx) / den, 0.0)
+    a1 = (sx - a0 * sy) / k
+    # residuals of every prefix fit at every sample (n x n, n is a band's rows: small)
+    res = np.abs(a0[:, None] * yc[None, :] + a1[:, None] - x[None, :])
+    res[np.triu_indices(n, 1)] = 0.0   # sample j belongs to prefix k only when j < k
+    worst = res.max(axis=1)
+    bad = np.flatnonzero((worst > tol) & (k >= min_rows))
+    last = (int(bad[0]) if bad.size else n) - 1      # index of the longest passing prefix
+    if last + 1 < min_rows:
+        return None
+    kk = last + 1
+    rms = float(np.sqrt(np.mean(res[last, :kk] ** 2)))
+    return kk, np.array([a0[last], a1[last] - a0[last] * y[0]]), rms
 
 
 def _median_width(sub: np.ndarray) -> float:
