@@ -30,6 +30,7 @@ class Case:
     needs: str | None = None                   # module that must exist (else skipped)
     pending: str | None = None                 # module whose arrival makes this case pass
     #                                            (until then an expected failure)
+    replaces: tuple[str, ...] = ()             # rc=0 cases: given files it may rewrite
 
 
 CASES: list[Case] = []
@@ -87,7 +88,17 @@ case("ok-16bit-lane-detect", "lane detect {d}/one.png -o {d}/det.json -q",
 case("ok-lane-detect-plain-folder", "lane detect {d}/imgs -o {d}/det.json -q", b.image_folder(),
      rc=0)
 case("ok-odometry-rerun-over-own-output", "odometry {d}/imgs --calib {d}/cam.json -o {d}/t.txt "
-     "-q", merge(b.image_folder(), CAM, {"t.txt": b.tum_text()}), rc=0)
+     "-q", merge(b.image_folder(), CAM, {"t.txt": b.tum_text()}), rc=0, replaces=("t.txt",))
+case("ok-lane-detect-rerun-over-own-output", "lane detect {d}/one.png -o {d}/det.json -q",
+     {"one.png": b.png(), "det.json": json.dumps({"format": "kartvo-lane-labels/1",
+                                                  "detector": "kartvo lane detect (preset kart)",
+                                                  "images": []})}, rc=0, replaces=("det.json",))
+case("ok-lane-detect-overwrite-user-json", "lane detect {d}/one.png -o {d}/mine.json -q "
+     "--overwrite", {"one.png": b.png(), "mine.json": '{"mine": true}'}, rc=0,
+     replaces=("mine.json",))
+case("ok-calibrate-rerun-over-own-output", "calibrate {d}/boards -o {d}/c.yaml -q",
+     merge({f"boards/{i}.png": b.chessboard(seed=i) for i in range(3)},
+           {"c.yaml": "%YAML:1.0\nrms_reprojection_px: 0.2\n"}), rc=0, replaces=("c.yaml",))
 case("img-wrong-extension-folder", "odometry {d}/imgs --calib {d}/cam.json -o {d}/t.txt",
      merge({f"imgs/{i}.txt": b.png(i) for i in range(3)}, CAM), "imgs", "no image files")
 case("img-wrong-extension-lane", "lane detect {d}/imgs -o {d}/det.json",

@@ -96,8 +96,9 @@ def test_case(c: Case, tmp_path: Path, capsys, caplog, monkeypatch) -> None:
         assert rc == 0
         after = snapshot(root)
         given = {k: v for k, v in before.items() if k in c.files}
-        changed = [k for k, v in given.items() if k != "t.txt" and after.get(k) != v]
+        changed = [k for k, v in given.items() if k not in c.replaces and after.get(k) != v]
         assert not changed, f"input files changed: {changed}"
+        assert all(after.get(k) != before[k] for k in c.replaces), "the output was not rewritten"
         return
     check_error(c, rc, err)
     warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
