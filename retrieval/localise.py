@@ -1,0 +1,92 @@
+"""Query a geo-tagged map: VLAD top candidates, geometric verification, re-ranking by inlier
+count, and the query's position in the map's frame from the verified candidates."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from retrieval import RetrievalError
+from retrieval.config import RetrievalConfig
+from retrieval.index import VectorIndex
+from retrieval.mapfile import GeoMap
+from retrieval.threads import single_blas
+from retrieval.verify import Verification, verify_pair
+from vo.camera import PinholeCamera
+
+
+@dataclass(frozen=True)
+class Candidate:
+    map_row: int          # row in the map
+    map_frame: int        # the map frame's source index
+    distance: float       # descriptor-space distance of the global vectors
+    verification: Verification
+
+    @property
+    def inliers(self) -> int:
+        return self.verification.inliers if self.verification.ok else 0
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    candidates: tuple[Candidate, ...]       # best first: verified by inliers, then the rest
+    position: np.ndarray | None              # metres in the map's frame, None if none verified
+    n_verified: int
+
+    @property
+    def best(self) -> Candidate | None:
+        return self.candidates[0] if self.candidates else None
+
+
+class MapLocaliser:
+    """Retrieval against one map. ``verify_top`` candidates of the index are verified; the
+    verified ones (``min_inliers``) come first, most inliers first."""
+
+    def __init__(self, gm: GeoMap, camera: PinholeCamera, index: str | None = None,
+                 cfg: RetrievalConfig | None = None) -> None:
+        if (camera.width, camera.height) != (gm.camera.width, gm.camera.height) and \
+                gm.camera.width and camera.width:
+            raise RetrievalError(f"query images are {camera.width}x{camera.height}, the map's "
+                                 f"{gm.camera.width}x{gm.camera.height}")
+        self.gm = gm
+        self.cfg = cfg or gm.config
+        self.camera = camera.undistorted()
+        self.index: VectorIndex = gm.index(index)
+
+    def query(self, xy: np.ndarray, desc: np.ndarray, k: int = 3) -> QueryResult:
+        """``xy``: undistorted pixels of the query's features, ``desc`` their descriptors."""
+        cfg = self.cfg
+        with single_blas():
+            v = self.gm.encoder.encode(desc)
+            dist, top = self.index.query(v, max(k, cfg.verify_top))
+            K, Km = self.camera.K, self.gm.camera.K
+            cands = []
+            for j, (d, r) in enumerate(zip(dist[0], top[0], strict=True)):
+                if j < cfg.verify_top:
+                    mxy, mdesc = self.gm.features(int(r))
+                    ver = verify_pair(xy, desc, mxy, mdesc, K, Km, cfg.ratio, cfg.min_inliers,
+                                      cfg.ransac_px)
+                else:
+                    ver = Verification.rejected()
+                cands.append(Candidate(int(r), int(self.gm.frame[r]), float(d), ver))
+        if cfg.rerank == "view":
+            def key(i: int) -> tuple:
+                v = cands[i].verification
+                return (not v.ok, v.view_angle_deg if v.ok else 0.0, i)
+        else:
+            def key(i: int) -> tuple:
+                return (-cands[i].inliers, i)
+        order = sorted(range(len(cands)), key=key)
+        cands = [cands[i] for i in order]
+        verified = [c for c in cands if c.verification.ok]
+        return QueryResult(tuple(cands[:max(k, 1)]), self.position(verified), len(verified))
+
+    def position(self, verified: list[Candidate], top: int = 3) -> np.ndarray | None:
+        """Inlier-weighted mean of the camera positions of the best verified map frames."""
+        if not verified:
+            return None
+        best = verified[:top]
+        w = np.array([c.inliers for c in best], dtype=np.float64)
+        P = self.gm.position[[c.map_row for c in best]]
+        return (w[:, None] * P).sum(0) / w.sum()
