@@ -8,6 +8,7 @@ stays fast. A subcommand is a callable ``main(argv: list[str]) -> int``.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from importlib.metadata import entry_points
 
@@ -63,8 +64,19 @@ def run_guarded(fn, argv: list[str]) -> int:
         return 3
 
 
+def _quiet_native_logs(argv: list[str]) -> None:
+    """OpenCV's and FFmpeg's own stderr lines (a file that is not a video, an image it cannot
+    open) would come on top of the one-line error; unless --verbose, only errors we raise are
+    shown. Set before cv2 is imported; the environment can still override them."""
+    if "-v" in argv or "--verbose" in argv:
+        return
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    _quiet_native_logs(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cmds = _commands()
     if not argv or argv[0] in ("-h", "--help", "help"):

@@ -115,9 +115,10 @@ def test_corpus_size_and_coverage() -> None:
 
 
 # a handful end to end, through the installed `kartvo` entry point
-E2E = ["traj-png-as-gt", "out-odometry-is-folder", "calib-json-missing-fx-odometry",
-       "labels-missing-image-detect", "arg-odometry-ratio-text", "rec-controls-missing-steer-"
-       "odometry"]
+E2E = ["traj-png-as-gt", "out-odometry-is-folder", "arg-odometry-ratio-text",
+       "labels-missing-image-detect",
+       # FFmpeg prints its own line for this unless told not to (vo.cli does)
+       "video-text-lane-detect"]
 
 
 @pytest.mark.parametrize("cid", E2E)
