@@ -83,6 +83,10 @@ def drive_main(argv: list[str]) -> int:
     apply_common(args)
     if not args.sim and args.can is None:
         raise LaneError("give --sim, or --can SPEC for the kart")
+    for name in ("duration", "fps", "laps"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise LaneError(f"--{name} must be a positive number, got {v:g}")
     dcfg = drive_config(**parse_set(args.drive_set))
     lcfg = load_config(args.preset, **parse_set(args.set))
     if args.sim:
@@ -98,8 +102,6 @@ def _sim(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
     plot = _writable_file(args.plot, "plot")
     if args.record:
         check_output_dir(Path(args.record))
-    if not (args.laps > 0 and math.isfinite(args.laps)):
-        raise LaneError(f"--laps must be positive, got {args.laps}")
     if args.width < 64 or args.height < 48:
         raise LaneError(f"image size too small: {args.width}x{args.height}")
     faults = tuple(parse_fault(f) for f in args.fault)

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from lanefollow import LaneError
@@ -40,6 +41,11 @@ log = logging.getLogger(__name__)
 FORMAT = "kartvo-recording/1"
 CONTROLS_HEADER = "index,timestamp,steer,throttle,brake\n"
 DECISIONS_HEADER = "index,timestamp,state,source,latency_ms,reason\n"
+# fast PNG (as vo.sim.record: Huffman-only deflate, SUB filter: ~3x faster than zlib level 1)
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+              cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+    PNG_PARAMS += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 
 
 def check_output_dir(out: Path) -> Path:
@@ -157,8 +163,6 @@ class Recorder:
 
     def write(self, rec: Any, frames: dict[str, np.ndarray | None]) -> None:
         """Write one tick now (the writer thread's work; also usable without the thread)."""
-        from vo.sim.record import PNG_PARAMS
-
         assert self._controls is not None and self._decisions is not None
         for name, img in frames.items():
             if img is not None and name in self.cameras:

@@ -133,7 +133,9 @@ def test_drive_sim_cli_report_plot_and_recording(tmp_path: Path) -> None:
 @pytest.mark.parametrize("argv,msg", [
     (["drive"], "give --sim"),
     (["drive", "--sim", "--fault", "melt@3"], "bad fault spec"),
-    (["drive", "--sim", "--laps", "0"], "--laps must be positive"),
+    (["drive", "--sim", "--laps", "0"], "--laps must be a positive number"),
+    (["drive", "--sim", "--fps", "0"], "--fps must be a positive number"),
+    (["drive", "--sim", "--duration", "-1"], "--duration must be a positive number"),
     (["drive", "--sim", "--report", "/no/such/dir/r.json"], "does not exist"),
     (["drive", "--can", "bogus"], "bad CAN bus spec"),
     (["drive", "--sim", "--drive-set", "halt_brake=3"], "halt_brake"),
@@ -175,3 +177,14 @@ def test_can_monitor_decodes_and_counts(capsys) -> None:
     out = capsys.readouterr().out
     assert "ECU_HEARTBEAT" in out and "MODE=auto" in out and "0x7FF ignored" in out
     assert "unknown 3" in out or "unknown 2" in out or "unknown 4" in out
+
+
+@pytest.mark.slow
+def test_demo_stage_quick(tmp_path: Path) -> None:
+    from lanefollow.demo_drive import stage
+    from vo.demo import DemoContext
+
+    sec = stage(DemoContext(recording=tmp_path / "unused", out=tmp_path / "demo", quick=True))
+    assert sec.ok, sec.markdown
+    assert sec.figures[0].is_file() and (tmp_path / "demo" / "drive_report.json").is_file()
+    assert sec.metrics["off-track events"] == 0

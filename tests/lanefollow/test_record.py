@@ -92,9 +92,10 @@ CHILD = textwrap.dedent("""
     while True:
         t = time.monotonic() - t0
         img = np.full((48, 64, 3), i % 256, np.uint8)
-        r.offer((TickRecord(i, t, t, 0.0, 0.3, 0.0, "engaged", "centre", "x", 1.0, 1.0, True),
-                 {{"centre": img, "left": img}}))
-        print(i, f"{{t:.4f}}", flush=True)
+        ok = r.offer((TickRecord(i, t, t, 0.0, 0.3, 0.0, "engaged", "centre", "x", 1.0, 1.0,
+                                 True), {{"centre": img, "left": img}}))
+        if ok:  # what the recorder accepted is what a crash may lose
+            print(i, f"{{t:.4f}}", flush=True)
         i += 1
         time.sleep(max(0.0, (i / 30) - (time.monotonic() - t0)))
 """)
@@ -123,4 +124,5 @@ def test_kill_9_loses_at_most_one_second(tmp_path: Path) -> None:
     # every image that has a CSV row is whole and readable
     assert len(list(src)) == len(ts) > 0
     lost_s = last_t - float(ts[-1])
+    print(f"kill -9: {lost_s:.3f} s of accepted ticks lost")
     assert lost_s <= 1.0, f"lost {lost_s:.2f} s of recording"
