@@ -70,7 +70,7 @@ def atomic_imwrite(path: str | Path, image: np.ndarray, params: list[int] | None
 # ---- output paths, checked before any long work starts --------------------------------------
 
 def _resolved(p: str | Path) -> Path:
-    return Path(os.path.abspath(os.path.expanduser(str(p))))
+    return Path(os.path.realpath(os.path.expanduser(str(p))))  # symlinks to an input count
 
 
 def _inside(child: Path, parent: Path) -> bool:

@@ -660,3 +660,6 @@ case("synthetic-unknown-track", "odometry synthetic:moon -o {d}/t.txt", {}, "moo
 case("synthetic-bad-option", "odometry synthetic:utrack?frames=abc -o {d}/t.txt", {}, "frames")
 case("out-odometry-synthetic-is-folder", "odometry synthetic:utrack -o {d}/outdir", OUT_DIR,
      "outdir", "folder")
+case("out-odometry-symlink-to-gt", "odometry {d}/seq -o {d}/link.txt",
+     merge(SEQ, {"link.txt": lambda p: p.symlink_to(p.parent / "seq" / "poses.txt")}),
+     "link.txt", "input")
