@@ -157,6 +157,8 @@ def source_fps(source: str | Path, src: Any = None) -> float | None:
     if isinstance(meta_fps, int | float) and not isinstance(meta_fps, bool) and 0 < meta_fps:
         return float(meta_fps)
     t = getattr(src, "timestamps", None)
+    if getattr(src, "kind", None) == "images":  # a plain folder's times are frame numbers
+        return None
     if t is not None and len(t) > 1:
         dt = float(np.median(np.diff(np.asarray(t, dtype=np.float64))))
         if math.isfinite(dt) and 1e-3 < dt < 10:

@@ -123,6 +123,25 @@ def test_annotated_recording_video_uses_the_recording_fps(tmp_path):
     cap.release()
 
 
+def test_overlay_frame_rate_of_sources(tmp_path):
+    """Recordings and tubs have a frame rate; a plain folder of images has none (its reader
+    numbers the frames 0, 1, 2 ... as seconds), so its overlay video gets the default."""
+    from lanefollow.files import DEFAULT_VIDEO_FPS, iter_items, source_fps
+
+    for rel, content in {**b.image_folder(n=3), **b.tub(n=3)}.items():
+        b.write(tmp_path, rel, content)
+    _, _, folder = iter_items(tmp_path / "imgs")
+    assert source_fps(tmp_path / "imgs", folder) is None
+    _, _, tub = iter_items(tmp_path / "tub")   # _timestamp_ms 50 ms apart
+    assert source_fps(tmp_path / "tub", tub) == pytest.approx(20.0)
+    out = tmp_path / "overlay.avi"
+    assert main(["detect", str(tmp_path / "imgs"), "-o", str(tmp_path / "d.json"), "--annotate",
+                 str(out), "-q"]) == 0
+    cap = cv2.VideoCapture(str(out))
+    assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(DEFAULT_VIDEO_FPS, abs=0.01)
+    cap.release()
+
+
 def test_annotated_negatives_are_not_hidden_files(tmp_path):
     for rel, content in b.labelled_images().items():
         b.write(tmp_path, rel, content)
