@@ -245,7 +245,9 @@ def agreement(derived: np.ndarray, manual: np.ndarray, clear: float = 0.3) -> tu
 # A correlation below this between the derived and the logged manual steer says the log's sign
 # convention is the other one. Measured: the donkeycar tub in ../shared/data (positive = left),
 # preset tape, 1078 frames: r = -0.632 (sign agreement 0.013) with --manual-sign 1, +0.632
-# (0.987) with -1.
+# (0.987) with -1; its first 40 frames -0.738 / +0.738. A rendered recording, whose log has our
+# convention (lanefollow-eval-cw-zigzag-default, 150 frames, preset kart): +0.807. The detector
+# is deterministic: the 40-frame figure was the same on 3 runs.
 FLIPPED_SIGN_CORR = -0.2
 
 

@@ -173,8 +173,9 @@ def test_sign_hint_only_for_a_negative_correlation():
 @pytest.mark.slow
 def test_steer_on_the_tub_says_the_sign_looks_flipped(tmp_path, capsys, caplog):
     """The donkeycar tub logs positive = left (notes/CONTRACTS.md). Over its first 40 frames the
-    derived steer correlates with the logged one at r = -0.67 as logged and +0.67 with
-    --manual-sign -1 (all 1078 frames: -0.632 / +0.632)."""
+    derived steer correlates with the logged one at r = -0.738 as logged and +0.738 with
+    --manual-sign -1 (all 1078 frames: -0.632 / +0.632; the same figure on 3 runs);
+    the hint fires below -0.2."""
     tub = dataset("donkeycar_tub_outdoor_sigsfig")
     with caplog.at_level(logging.WARNING):
         assert main(["steer", str(tub), "--preset", "tape", "--max-frames", "40", "-q"]) == 0
