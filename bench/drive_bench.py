@@ -6,7 +6,8 @@ Two parts, both on the simulated kart with the production controller on a virtua
   default nuisances): camera-to-CAN latency p50/p99 (wall time from handing the newest frames to
   perception until the command set is on the bus) and dropped ticks (ticks whose compute took
   longer than the control period). The same run times the bare lane pipeline call inside the
-  tick, so the controller's own overhead is a ratio measured in the same run.
+  tick (wall and CPU time of its thread), so the controller's own overhead is a ratio measured
+  in the same run and the CPU figures show what an unshared core would give.
 * ``random``: ``--runs`` randomized starts (offset +-40 cm, heading +-15 deg, nuisance seed),
   each ``--seconds`` long (three worlds: world-nuisance seeds 1-3; frame nuisances and
   vibration seeded per run), optionally with the centre camera blinded for 1 s (``--blind-at``):
@@ -44,11 +45,13 @@ def latency(args: argparse.Namespace) -> dict:
     cfg = load_config("kart", width=args.width, height=args.height)
     pipe = LanePipeline(cfg, rig.camera("centre"))
     bare: list[float] = []
+    bare_cpu: list[float] = []
 
     def timed(c, left, right):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         d = pipe.decide(c, left, right)
         bare.append((time.perf_counter() - t0) * 1e3)
+        bare_cpu.append((time.thread_time() - c0) * 1e3)
         return d
 
     secs = args.minutes * 60.0
@@ -63,6 +66,8 @@ def latency(args: argparse.Namespace) -> dict:
     out = {"sim_minutes": round(r["sim_time_s"] / 60, 2), "ticks": r["ticks"],
            "latency_ms_p50": r["latency_ms_p50"], "latency_ms_p99": r["latency_ms_p99"],
            "dropped_ticks": r["dropped_ticks"], "period_ms": round(1e3 / args.fps, 2),
+           "pipeline_cpu_ms_p50": round(percentile(bare_cpu, 50), 3),
+           "pipeline_cpu_ms_p99": round(percentile(bare_cpu, 99), 3),
            "pipeline_ms_p50": round(percentile(b, 50), 3),
            "pipeline_ms_p99": round(percentile(b, 99), 3),
            "overhead_ms_p50": round(percentile(comp - b[:len(comp)], 50), 3),

@@ -242,7 +242,8 @@ def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
         return pipe(c, left, right)
 
     ctl = Controller(decide, grabbers, link, dcfg, clock,
-                     record=None if recorder is None else recorder.queue)
+                     record=None if recorder is None else recorder.queue,
+                     lane_width_cm=lcfg.lane_width_cm)
     cruise = opts.kart.speed_per_throttle * lcfg.throttle_turn
     max_time = opts.max_time_s or (opts.laps * lap_len / max(cruise, 0.3) * 1.5 + 5.0)
 
@@ -407,6 +408,7 @@ def _result(opts: SimOptions, dcfg: DriveConfig, lcfg: LaneConfig, ctl: Controll
         if eng.any() else math.nan,
         "decision_sources": dict(Counter(series["source"].tolist())),
         "final_state": ctl.state,
+        "steer_trim_final": round(ctl.trim, 4),
         "transitions": [{"t": round(x.t, 4), "from": x.old, "to": x.new, "cause": x.cause}
                         for x in ctl.transitions],
         "events": [{"t": round(t, 4), "what": w} for t, w in ctl.events],

@@ -77,7 +77,8 @@ class Controller:
     def __init__(self, decide: DecideFn, grabbers: dict[str, Grabber], link: CanLink,
                  cfg: DriveConfig, clock: Clock,
                  record: BoundedQueue | None = None,
-                 wall: Callable[[], float] = time.perf_counter) -> None:
+                 wall: Callable[[], float] = time.perf_counter,
+                 lane_width_cm: float = 120.0) -> None:
         self.decide = decide
         self.grabbers = grabbers
         self.link = link
@@ -103,6 +104,8 @@ class Controller:
         self.last_heartbeat_t: float | None = None
         self.ecu: dict[str, float] = {}
         self.repeated_frames = 0
+        self.trim = 0.0
+        self.lane_width_cm = float(lane_width_cm)
         self._index = 0
 
     # ---- state machine --------------------------------------------------------------------
@@ -216,6 +219,14 @@ class Controller:
                 self.halt("; ".join(f))
             return f
 
+    def _update_trim(self, dev_cm: float | None, now: float) -> None:
+        cfg = self.cfg
+        if cfg.trim_ki <= 0 or dev_cm is None or abs(dev_cm) > cfg.trim_window_cm:
+            return
+        dt = cfg.period if self._last_tick_t is None else max(0.0, now - self._last_tick_t)
+        # offset > 0: right of the centre -> steer left (negative)
+        self.trim = max(-cfg.trim_max, min(cfg.trim_max, self.trim - cfg.trim_ki * dev_cm * dt))
+
     # ---- output --------------------------------------------------------------------------------
     def _limit(self, target: float, now: float) -> float:
         cfg = self.cfg
@@ -272,10 +283,12 @@ class Controller:
                 for n, it in frames.items()}
         cmd = None
         source, reason = "halt", ""
+        dev = None
         try:  # outside the lock: the watchdog keeps running while perception works
             d = self.decide(imgs.get("centre"), imgs.get("left"), imgs.get("right"))
             cmd = d.command
             source, reason = cmd.source, cmd.reason
+            dev = _perceived_offset_cm(d, imgs.get("centre"), self.lane_width_cm)
         except Exception as e:  # perception must never take the loop down: halt
             self._perception_error = (self._perception_error
                                       or f"perception raised {e.__class__.__name__}: {e}")
@@ -289,6 +302,9 @@ class Controller:
             target = 0.0
             if self.state == ENGAGED and cmd is not None:
                 target = float(cmd.steer)
+                if cmd.source == "centre":
+                    self._update_trim(dev, now)
+                    target += self.trim
             elif self.state == HALTED:
                 target = self._steer  # hold the wheel where it is while braking
             self._steer = self._limit(target, now)
@@ -311,6 +327,18 @@ class Controller:
                 self.record.offer((rec, {n: (None if it is None else it.value)
                                          for n, it in frames.items()}))
             return rec
+
+
+def _perceived_offset_cm(d: Any, centre: Any, lane_cm: float) -> float | None:
+    """Lateral offset (cm, + = right) from the tracked boundaries at the image's bottom row,
+    or None (no image, a scripted decision, not both boundaries)."""
+    tracked = getattr(d, "tracked", None)
+    if tracked is None or not isinstance(centre, np.ndarray) or centre.ndim < 2:
+        return None
+    from lanefollow.evaluate import lateral_deviation_cm
+
+    h, w = centre.shape[:2]
+    return lateral_deviation_cm(tracked.left, tracked.right, w, h, lane_cm)
 
 
 class ThreadedLoop:

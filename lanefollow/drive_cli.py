@@ -177,7 +177,8 @@ def _kart(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:  # pragma: no 
                             dcfg.record_queue, dcfg.record_flush_s,
                             meta={"can": args.can, "nominal_intrinsics": True}).start()
     ctl = Controller(pipe.decide, grabbers, link, dcfg, time.monotonic,
-                     record=None if recorder is None else recorder.queue)
+                     record=None if recorder is None else recorder.queue,
+                     lane_width_cm=lcfg.lane_width_cm)
     ctl.keep_ticks = False
     loop = ThreadedLoop(ctl)
 

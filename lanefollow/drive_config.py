@@ -36,6 +36,18 @@ class DriveConfig:
     steer_rate_per_s: float = 6.0       # |d steer / dt| limit in steer units (150 deg/s of wheel
     #                                     angle: below a standard RC servo's ~300 deg/s)
     max_throttle: float = 0.5           # never command more than this
+    # --- steer trim (integral on the perceived lateral offset) ----------------------------------
+    # The seed study's kart followed the lane off-centre because of a front-wheel misalignment
+    # and the track's slant: a proportional steer needs a standing error to hold the bias steer.
+    # A slow integral on the lateral offset seen by the centre camera (both boundaries, image
+    # bottom row) learns that bias; in a bend the centred kart sees no offset, so it does not
+    # integrate the bend's steer.
+    trim_ki: float = 0.004              # steer per (cm s): with the intercept steer's ~0.0175
+    #                                     steer/cm an integral time of ~4 s, 8x slower than the
+    #                                     ~0.5 s proportional response; 0 = off (pure steer law)
+    trim_max: float = 0.15              # |trim| limit (3.75 deg of wheel angle)
+    trim_window_cm: float = 15.0        # integrate only while |offset| is below this (no wind-up
+    #                                     during a start from the lane edge)
     # --- recording -----------------------------------------------------------------------------
     record_queue: int = 8               # bounded queue to the recorder (frame sets); drops counted
     record_flush_s: float = 0.5         # CSV flushed + fsynced this often: a crash loses < 1 s
@@ -47,6 +59,8 @@ class DriveConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise LaneError(f"drive setting {name} must be a positive number, got {v!r}")
+        if self.trim_ki < 0 or self.trim_max < 0 or self.trim_window_cm <= 0:
+            raise LaneError("drive settings trim_ki, trim_max must be >= 0, trim_window_cm > 0")
         for name in ("halt_brake", "max_throttle"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:

@@ -198,3 +198,29 @@ def test_bad_fault_specs() -> None:
             parse_fault(bad)
     f = parse_fault("blind:centre@4+1")
     assert (f.kind, f.camera, f.t, f.duration) == ("blind", "centre", 4.0, 1.0)
+
+
+def test_steer_trim_integrates_the_perceived_offset() -> None:
+    """10 cm left of the centre seen for 1.8 s: trim = ki * 10 cm * 1.8 s (steer right);
+    not integrated from an off-track decision; clamped at trim_max."""
+    from types import SimpleNamespace
+
+    # 8x8 blank frames: lines at x = 1 and x = 7 put the image centre (3.5) 0.5 px = 10 cm
+    # left of the lane centre (4.0) for a 120 cm lane (6 px)
+    lines = SimpleNamespace(left=(1.0, 7.0, 1.0, 0.0), right=(7.0, 7.0, 7.0, 0.0))
+
+    def seen(source: str):
+        def decide(_c, _l, _r):
+            return SimpleNamespace(command=SteerCommand(0.0, 0.3, source, "x"), tracked=lines)
+        return decide
+
+    cfg = DriveConfig()
+    r = run_closed_loop(_opts(max_time=2.0), drive_cfg=cfg, perception=seen("centre"))
+    engaged_s = 2.0 - 0.2
+    assert r.report["steer_trim_final"] == pytest.approx(cfg.trim_ki * 10 * engaged_s, rel=0.05)
+    assert r.series["steer"][-1] == pytest.approx(r.report["steer_trim_final"], abs=1e-3)
+    side = run_closed_loop(_opts(max_time=2.0), perception=seen("offtrack-left"))
+    assert side.report["steer_trim_final"] == 0.0
+    fast = DriveConfig(trim_ki=0.05)
+    clamp = run_closed_loop(_opts(max_time=2.0), drive_cfg=fast, perception=seen("centre"))
+    assert clamp.report["steer_trim_final"] == pytest.approx(fast.trim_max)
