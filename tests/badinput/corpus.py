@@ -467,11 +467,22 @@ for aid, (extra, why) in {"size-3x2": ("--width 3 --height 2", "3x2"),
                           "track-unknown": ("--track moon", "moon"),
                           "profile-bad": ("--profile wiggly", "--profile"),
                           "cameras-unknown": ("--cameras centre,roof", "roof"),
-                          "seed-text": ("--seed one", "--seed")}.items():
+                          "seed-text": ("--seed one", "--seed"),
+                          "laps-huge": ("--laps 1e9", "laps"), "fps-huge": ("--fps 1e9", "fps"),
+                          "speed-huge": ("--speed 1e6", "speed"),
+                          "size-huge": ("--width 100000 --height 100000", "too large")}.items():
     case(f"arg-sim-{aid}", f"{SIM} {extra}", {}, why)
 case("arg-sim-track-file-bad", f"{SIM} --track {{d}}/t.json", {"t.json": "{bad"}, "t.json")
 case("arg-sim-rig-file-bad", f"{SIM} --rig {{d}}/rig.json", {"rig.json": "[1,2]"}, "rig.json")
 case("arg-sim-unknown-sub", "sim draw", {}, "draw")
+for rid, (rig, why) in {"mount-huge": ({"centre": {"x": 1e308}}, "mount"),
+                        "size-huge": ({"centre": {"width": 100000, "height": 100000}},
+                                      "too large"),
+                        "fx-text": ({"centre": {"fx": "a"}}, "centre"),
+                        "not-object": ({"centre": 5}, "centre"),
+                        "no-ground": ({"centre": {"pitch_deg": -80}}, "centre")}.items():
+    case(f"arg-sim-rig-{rid}", f"{SIM} --rig {{d}}/rig.json", {"rig.json": json.dumps(rig)},
+         "rig.json", why)
 LANE1 = "lane detect {d}/one.png -o {d}/det.json"
 for aid, (extra, why) in {"max-frames-text": ("--max-frames lots", "--max-frames"),
                           "max-frames-neg": ("--max-frames -1", "max-frames")}.items():

@@ -17,6 +17,11 @@ from vo.errors import VOError
 log = logging.getLogger(__name__)
 
 MIN_RENDER_SIDE = 32  # px: the smallest image the lane and VO code can do anything with
+# Upper bounds, so a typo ends in one line instead of running out of memory after minutes:
+MAX_RENDER_SIDE = 8192   # px (8K; the kart cameras are 848x480)
+MAX_LAPS = 1000.0        # a 100 m lap at 2 m/s and 30 fps: 1.5 M frames
+MAX_FPS = 1000.0
+MAX_SPEED = 50.0         # m/s (180 km/h; the kart drives 2 m/s)
 
 
 def _render(argv: list[str]) -> int:
@@ -56,10 +61,18 @@ def _render(argv: list[str]) -> int:
     apply_common(args)
     if args.frames is not None and args.frames <= 0:
         raise VOError(f"--frames must be positive, got {args.frames}")
-    for opt, what in (("laps", "lap count"), ("fps", "fps"), ("speed", "speed")):
+    for opt, what, top in (("laps", "lap count", MAX_LAPS), ("fps", "fps", MAX_FPS),
+                           ("speed", "speed", MAX_SPEED)):
         v = getattr(args, opt)
         if not (math.isfinite(v) and v > 0):
             raise VOError(f"--{opt}: {what} must be positive, got {v:g}")
+        if v > top:
+            raise VOError(f"--{opt}: {what} {v:g} is beyond what a render can hold (at most "
+                          f"{top:g})")
+    for opt in ("width", "height"):
+        v = getattr(args, opt)
+        if v is not None and v > MAX_RENDER_SIDE:
+            raise VOError(f"--{opt} {v}: image size too large (at most {MAX_RENDER_SIDE} px)")
     small = [o for o in ("width", "height")
              if getattr(args, o) is not None and getattr(args, o) < MIN_RENDER_SIDE]
     if small:

@@ -79,6 +79,13 @@ class CameraSpec:
     def validate(self) -> None:
         """Raise VOError for a camera that cannot see the scene (no ground, horizon off-image)."""
         c = self.camera
+        mount = (self.x, self.y, self.z, self.yaw_deg, self.pitch_deg, self.roll_deg)
+        if max(c.width, c.height) > 8192:
+            raise VOError(f"camera {self.name!r}: image {c.width}x{c.height} is too large to "
+                          "render (at most 8192 px a side)")
+        if not all(np.isfinite(mount)) or max(abs(self.x), abs(self.y), abs(self.z)) > 10.0:
+            raise VOError(f"camera {self.name!r}: mount must be finite and within 10 m of the "
+                          f"kart (x, y, z = {self.x:g}, {self.y:g}, {self.z:g})")
         us, vs = np.meshgrid(np.linspace(0, c.width - 1, 9), np.linspace(0, c.height - 1, 9))
         rays = np.stack(((us - c.cx) / c.fx, (vs - c.cy) / c.fy, np.ones_like(us)), -1)
         up = (rays.reshape(-1, 3) @ self.R_body_cam.T)[:, 2]
@@ -175,7 +182,10 @@ def rig_from_dict(d: dict, where: str | None = None) -> list[CameraSpec]:
         if c.get("distortion"):
             raise VOError(f"camera {name!r}: the renderer draws pinhole images (no distortion)",
                           where)
-        spec.validate()
+        try:
+            spec.validate()
+        except VOError as e:
+            raise VOError(e.message, where) from None
         out.append(spec)
     return out
 
