@@ -234,15 +234,18 @@ class Adaptation:
     roi: tuple[float, float]   # rows [top, bottom) as fractions of the height
     frames: int
     switches: int
-    scores: dict[str, float]   # last channel scores (total traced marking length, px)
+    scores: dict[str, float]   # channel scores (traced length x contrast to noise, summed)
+    method: str = ""      # "trace" (traced bands) or "hough" (the Hough search), wide profile
 
     def to_json(self) -> dict[str, object]:
         return {"profile": self.profile, "channel": self.channel, "polarity": self.polarity,
                 "roi": list(self.roi), "frames": self.frames, "switches": self.switches,
+                "method": self.method,
                 "scores": {k: round(v, 1) for k, v in self.scores.items()}}
 
     def line(self) -> str:
-        return (f"adaptive default: {self.profile} camera profile, channel {self.channel} "
+        how = f", boundaries by {self.method}" if self.method else ""
+        return (f"adaptive default: {self.profile} camera profile{how}, channel {self.channel} "
                 f"({self.polarity}), ROI rows {self.roi[0]:.2f}-{self.roi[1]:.2f} of the "
                 f"height, {self.switches} channel switches over {self.frames} frames")
 
@@ -274,7 +277,11 @@ class AdaptiveDetector:
         self.switches = 0
         self.scores: dict[str, float] = {}
         self._pre: dict[str, object] = {}
-        self._kart = None
+        self._trial: dict[str, tuple[LaneConfig, LaneConfig]] = {}
+        self._dets: dict[str, object] = {}
+        self._conf: dict[str, float] = {}
+        self._hough: object | None = None
+        self.method = "trace"
         self.last: tuple[Band | None, Band | None] = (None, None)
 
     # -- wide profile: traced bands ---------------------------------------------------------
@@ -340,17 +347,70 @@ class AdaptiveDetector:
         assert image is not None
         h, w = image.shape[:2]
         if self.cfg is None or (w, h) != (self.cfg.width, self.cfg.height):
-            self.cfg, self.profile = resolve_config(self.cfg_in, w, h)
-            self._pre = {}
-            self.frames = 0
-            self._kart = None if self.profile == "wide" else LaneDetector(
-                _replace(self.cfg, auto=False))
+            cfg, profile = resolve_config(self.cfg_in, w, h)
+            keep = self._trial and profile != "wide" and self.frames >= FIRST
+            if keep:
+                # another frame size in the same run (a labels file mixing cameras): the
+                # profile chosen stays, at the new size
+                self._trial = {k: (_replace(a, width=w, height=h), _replace(b, width=w, height=h))
+                               for k, (a, b) in self._trial.items()}
+                self._dets = {k: LaneDetector(v[0]) for k, v in self._trial.items()}
+                self.cfg = self._trial[self.profile][1]
+            else:
+                self.cfg, self.profile = cfg, profile
+                self._pre = {}
+                self.frames = 0
+                self._trial = {}
+                self._hough = None
+                self._conf = {}
+            if self.profile != "wide" and not keep:
+                from lanefollow.config import load_config
+
+                road = _replace(load_config("road"), width=w, height=h, check_size=False)
+                self._trial = {"kart": (_replace(self.cfg, auto=False), self.cfg),
+                               "road": (road, road)}
+                self._dets = {k: LaneDetector(v[0]) for k, v in self._trial.items()}
+                self._conf = {k: 0.0 for k in self._trial}
         self.frames += 1
-        if self._kart is not None:
-            # larger cameras: the kart settings as they are (their figures stay unchanged)
-            return self._kart.detect(image, prior)  # type: ignore[arg-type]
+        if self._trial:
+            # larger cameras: the kart camera's settings or a dash-cam's (preset road), which
+            # ever finds the more confident boundaries over the first frames (measured: kart
+            # 0.69-0.99 vs road 0.19-0.44 on rendered kart laps, 0.39 vs 0.79 on the Udacity
+            # highway frames)
+            if self.frames <= FIRST:
+                out = {k: d.detect(image, prior) for k, d in self._dets.items()}  # type: ignore
+                for k, b in out.items():
+                    self._conf[k] += b.confidence
+                best = max(self._conf, key=lambda k: (self._conf[k], k == "kart"))
+                self.profile = best
+                self.cfg = self._trial[best][1]
+                return out[best]
+            return self._dets[self.profile].detect(image, prior)  # type: ignore[arg-type]
         if self.frames <= FIRST or self.frames % RECHECK == 0:
             self._choose(image)
+        # two ways to find the boundaries on a small wide-angle camera: traced bands (tight
+        # bends, tape on glossy floors) or the Hough search of the kart pipeline on the chosen
+        # channel (wide tapes that stay straight); the more confident over the first frames
+        # wins (measured: granite labels 0.56 vs 0.32, SigsFig tarp 0.62 vs 0.78)
+        best_ch = max(self.scores, key=lambda k: self.scores[k]) if self.scores else "white"
+        best_ch = best_ch if best_ch in self.channels.values() else self.channels["left"]
+        if self._hough is None or self._hough.cfg.channel != best_ch:
+            self._hough = LaneDetector(_replace(self.cfg, auto=False, channel=best_ch))
+        if self.frames <= FIRST:
+            traced = self._traced(image, prior, h)
+            houghed = self._hough.detect(image, prior)  # type: ignore[arg-type]
+            self._conf["trace"] = self._conf.get("trace", 0.0) + traced.confidence
+            self._conf["hough"] = self._conf.get("hough", 0.0) + houghed.confidence
+            self.method = "hough" if self._conf["hough"] > self._conf["trace"] else "trace"
+            return traced if self.method == "trace" else houghed
+        if self.method == "hough":
+            return self._hough.detect(image, prior)  # type: ignore[arg-type]
+        return self._traced(image, prior, h)
+
+    def _traced(self, image: np.ndarray, prior: object | None, h: int) -> object:
+        from lanefollow.boundaries import LaneBoundaries
+
+        assert self.cfg is not None
         pr = None
         if prior is not None:
             pr = (getattr(prior, "left", None), getattr(prior, "right", None))
@@ -379,7 +439,8 @@ class AdaptiveDetector:
             self.channels.values() if self.profile == "wide" else (ch,))})
         return Adaptation(self.profile or "unresolved", ch, " / ".join(pol),
                           (cfg.roi_top, cfg.roi_bottom),
-                          self.frames, self.switches, dict(self.scores))
+                          self.frames, self.switches, dict(self.scores),
+                          self.method if self.profile == "wide" else "")
 
 
 def _replace(cfg: LaneConfig, **kw: object) -> LaneConfig:

@@ -97,8 +97,8 @@ def test_adaptation_is_reported():
 
 def test_granite_labels_with_the_default():
     """The labelled granite frames (datasets/granite_labels/README.md) with default settings.
-    Measured (deterministic, one pass over the 33 frames): TP 24, FP 0, FN 9: precision 1.0,
-    recall 0.73, F1 0.842, MAPD 0.70 px (median 0.35). The issue's target is F1 >= 0.90: NOT met;
+    Measured (deterministic, one pass over the 33 frames): TP 23, FP 0, FN 10: precision 1.0,
+    recall 0.70, F1 0.821, MAPD 0.61 px (median 0.35). The issue's target is F1 >= 0.90: NOT met;
     this guards the measured figure. Tub 10 was used while developing (F1 1.0), tubs 34/35
     are held out (0.778, 0.706)."""
     dataset("donkeycar_tub_indoor_granite")
@@ -111,5 +111,6 @@ def test_granite_labels_with_the_default():
     print(r.table())
     assert det.adaptive.adaptation().channel == "white"
     assert r.images.f1 >= 0.80 and r.images.precision >= 0.95
+    assert det.adaptive.adaptation().method == "trace"
     vals = r.mapd["left"] + r.mapd["right"]
     assert np.median(vals) <= 0.5

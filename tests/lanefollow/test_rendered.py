@@ -17,7 +17,7 @@ from lanefollow.steer import intercept_angle_steer, vanishing_point_steer
 
 
 def _evaluate(rec: Path):
-    cfg = load_config("kart")
+    cfg = load_config("auto")   # the default of every lane command (issue 13)
     det = LaneDetector(cfg)
     labels, _ = load_labels(rec / "groundtruth" / "lanes_centre.json")
     items, _, _ = iter_items(rec, "centre")
