@@ -29,7 +29,7 @@ from lanefollow.files import (
     write_json,
 )
 from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser, progress
-from vo.fileio import atomic_write_text, check_output_dir, check_output_file
+from vo.fileio import atomic_write_text, check_output_dir, check_output_file, check_plot_file
 
 log = logging.getLogger("lanefollow")
 
@@ -308,12 +308,10 @@ def cmd_steer(argv: list[str]) -> int:
                         "positive = left)")
     args = p.parse_args(argv)
     apply_common(args)
-    for opt in ("plot", "csv"):
-        if getattr(args, opt):
-            check_output_file(getattr(args, opt), f"--{opt}", inputs=_inputs(args))
-    if args.plot and Path(args.plot).suffix.lower() not in (".png", ".jpg", ".jpeg", ".pdf",
-                                                            ".svg"):
-        raise LaneError("--plot needs an image file name (.png, .pdf, .svg)", args.plot)
+    if args.csv:
+        check_output_file(args.csv, "--csv", inputs=_inputs(args))
+    if args.plot:
+        check_plot_file(args.plot, "--plot", inputs=_inputs(args))
     cfg = _config(args)
     if args.source_type is not None:
         _items(args, cfg)  # validates the name

@@ -163,3 +163,20 @@ def loads_as(loader: Callable[[Path], Any]) -> Callable[[Path], bool]:
         return True
 
     return test
+
+
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff",
+                 ".webp")  # what matplotlib's Agg backend writes
+
+
+def check_plot_file(path: str | Path, option: str = "--plot", *,
+                    inputs: Iterable[str | Path | None] = ()) -> Path:
+    """:func:`check_output_file` for a figure, and its name must say a format matplotlib
+    writes (else savefig fails only after the work is done)."""
+    from vo.errors import VOError
+
+    p = check_output_file(path, option, inputs=inputs)
+    if p.suffix.lower() not in PLOT_SUFFIXES:
+        raise VOError(f"{option} needs a figure file name ending in "
+                      f"{', '.join(PLOT_SUFFIXES[:3])} ...", p)
+    return p

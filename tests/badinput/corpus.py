@@ -674,3 +674,7 @@ case("out-odometry-synthetic-is-folder", "odometry synthetic:utrack -o {d}/outdi
 case("out-odometry-symlink-to-gt", "odometry {d}/seq -o {d}/link.txt",
      merge(SEQ, {"link.txt": lambda p: p.symlink_to(p.parent / "seq" / "poses.txt")}),
      "link.txt", "input")
+case("out-odometry-plot-not-a-figure", "odometry {d}/seq -o {d}/t.txt --plot {d}/plot.txt", SEQ,
+     "plot.txt", "--plot")
+case("out-lane-steer-plot-not-a-figure", "lane steer {d}/rec --plot {d}/plot.csv",
+     b.recording(), "plot.csv", "--plot")

@@ -130,13 +130,13 @@ def open_from_args(args: argparse.Namespace) -> FrameSource:
 
 def check_outputs(args: argparse.Namespace) -> None:
     """-o and --plot can be written (checked before the VO run, not after it)."""
-    from vo.fileio import check_output_file, loads_as
+    from vo.fileio import check_output_file, check_plot_file, loads_as
 
     inputs = [args.source, args.calib, *(getattr(args, "config", None) or [])]
     check_output_file(args.out, "-o", inputs=inputs, overwrite=args.overwrite,
                       replaceable=loads_as(Trajectory.load), kind="trajectory")
     if args.plot:
-        check_output_file(args.plot, "--plot", inputs=inputs)
+        check_plot_file(args.plot, "--plot", inputs=inputs)
 
 
 def frames_of(src: FrameSource, max_frames: int | None) -> tuple[Iterator[Frame], int]:
