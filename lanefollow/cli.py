@@ -69,7 +69,9 @@ def _items(args: argparse.Namespace, cfg: LaneConfig, cam: str = "centre"):
 
 
 def _inputs(args: argparse.Namespace) -> list:
-    return [args.source, getattr(args, "calib", None), getattr(args, "preset", None),
+    preset = getattr(args, "preset", None)  # a name, or a file
+    return [args.source, getattr(args, "calib", None),
+            preset if preset and Path(preset).is_file() else None,
             *(getattr(args, "config", None) or [])]
 
 

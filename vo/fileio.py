@@ -93,6 +93,24 @@ def _check_parent(p: Path) -> None:
     raise VOError(f"folder {parent} does not exist (create it first)", p)
 
 
+# Files the frame-source readers read (vo.sources): inside an input folder these are the
+# dataset's own, never replaced; other files there (an earlier output) follow the usual rules.
+_DATASET_FILES = {"poses.txt", "groundtruth.txt", "times.txt", "frames.csv", "rgb.txt",
+                  "data.csv", "recording.json", "controls.csv", "manifest.json", "COMPLETE",
+                  "labels.json", "lane_labels.json", "steering.csv", "sensor.yaml"}
+
+
+def _is_dataset_file(f: Path, root: Path) -> bool:
+    from vo.sources.imageio import CALIB_NAMES, IMAGE_EXTS
+
+    rel = f.relative_to(root)
+    return (f.name in _DATASET_FILES or f.name in CALIB_NAMES
+            or f.suffix.lower() in IMAGE_EXTS or f.suffix.lower() in (".catalog", ".mp4",
+                                                                      ".avi", ".mov", ".mkv")
+            or f.name.endswith(".catalog_manifest") or "groundtruth" in rel.parts[:-1]
+            or len(rel.parts) > 1 and rel.parts[0] in ("images", "poses", "sequences", "mav0"))
+
+
 def check_output_file(path: str | Path, option: str = "-o", *,
                       inputs: Iterable[str | Path | None] = (), overwrite: bool | None = None,
                       replaceable: Callable[[Path], bool] | None = None,
@@ -100,10 +118,10 @@ def check_output_file(path: str | Path, option: str = "-o", *,
     """Check that ``path`` can be written as a file, before any work starts; return it.
 
     Raises :class:`vo.errors.VOError` naming the path when it is a folder, its folder does not
-    exist, it is one of ``inputs`` or an existing file inside an input folder (a dataset's own
-    files are never overwritten), or - for commands with an ``--overwrite`` flag
-    (``overwrite`` not ``None``) - it exists, ``overwrite`` is false and ``replaceable(path)``
-    does not say it is an earlier output of the same ``kind``.
+    exist, it is one of ``inputs`` or an existing file of the dataset in an input folder
+    (ground truth, calibration, images, logs ...: never overwritten), or - for commands with
+    an ``--overwrite`` flag (``overwrite`` not ``None``) - it exists, ``overwrite`` is false
+    and ``replaceable(path)`` does not say it is an earlier output of the same ``kind``.
     """
     from vo.errors import VOError
 
@@ -118,7 +136,8 @@ def check_output_file(path: str | Path, option: str = "-o", *,
         if inp is None or str(inp).startswith("synthetic:"):
             continue
         ri = _resolved(inp)
-        if rp == ri or (p.exists() and ri.is_dir() and _inside(rp, ri)):
+        if rp == ri or (p.exists() and ri.is_dir() and _inside(rp, ri)
+                        and _is_dataset_file(rp, ri)):
             raise VOError(f"is an input of this command; {option} would overwrite it", p)
     if p.exists() and overwrite is False and not (replaceable is not None and replaceable(p)):
         raise VOError(f"exists and is not a {kind} kartvo wrote; pass --overwrite to replace "
