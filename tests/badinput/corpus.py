@@ -678,3 +678,5 @@ case("out-odometry-plot-not-a-figure", "odometry {d}/seq -o {d}/t.txt --plot {d}
      "plot.txt", "--plot")
 case("out-lane-steer-plot-not-a-figure", "lane steer {d}/rec --plot {d}/plot.csv",
      b.recording(), "plot.csv", "--plot")
+case("ok-odometry-rerun-inside-source", "odometry {d}/seq -o {d}/seq/est.txt -q",
+     merge(SEQ, {"seq/est.txt": b.tum_text()}), rc=0, replaces=("seq/est.txt",))
