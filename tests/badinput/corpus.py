@@ -680,3 +680,4 @@ case("out-lane-steer-plot-not-a-figure", "lane steer {d}/rec --plot {d}/plot.csv
      b.recording(), "plot.csv", "--plot")
 case("ok-odometry-rerun-inside-source", "odometry {d}/seq -o {d}/seq/est.txt -q",
      merge(SEQ, {"seq/est.txt": b.tum_text()}), rc=0, replaces=("seq/est.txt",))
+case("ok-odometry-estimate-does-not-move", "odometry {d}/seq -o {d}/est.txt -q", SEQ, rc=0)

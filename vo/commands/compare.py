@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import math
 from pathlib import Path
 
@@ -20,6 +21,8 @@ from vo.config import VOConfig
 from vo.errors import VOError
 from vo.fileio import atomic_write_text
 from vo.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
 
 VARIANTS: list[tuple[str, str, float | None]] = [
     ("orb", "bf", None), ("orb", "flann", None), ("orb", "klt", None),
@@ -54,7 +57,11 @@ def run_variants(frames: list, camera: PinholeCamera, base_cfg: VOConfig,
         it = progress(frames, total=len(frames), desc=name) if show_progress else frames
         res = run_vo(it, camera, cfg)
         st = res.stats
-        sc = score(gt, res.trajectory) if gt is not None else None
+        try:
+            sc = score(gt, res.trajectory) if gt is not None else None
+        except VOError as e:  # e.g. an estimate that does not move: no ATE for this variant
+            log.warning("%s: no ATE (%s)", name, e.message)
+            sc = None
         nan = float("nan")
         rows.append({
             "variant": name, "features": feats, "matcher": matcher,

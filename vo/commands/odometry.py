@@ -206,7 +206,11 @@ def main(argv: list[str]) -> int:
         print(f"  metric scale from the ground plane: {st.ground_keyframes} plane fits, "
               f"{st.metric_scale:.4g} m per map unit")
     gt = src.groundtruth
-    sc = score(gt, tr) if gt is not None else None
+    try:
+        sc = score(gt, tr) if gt is not None else None
+    except VOError as e:  # the trajectory is written; only its score cannot be computed
+        sc = None
+        print(f"  ATE: n/a ({e.message})")
     if sc is not None:
         extra = f", SE(3) {sc.ate_se3:.3f} m" if cfg.camera_height is not None else ""
         print(f"  ATE (Sim(3)-aligned) {sc.ate_sim3:.3f} m over {sc.gt.path_length():.1f} m "
