@@ -109,7 +109,14 @@ def view_main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     apply_common(args)
 
-    from mapping.view import has_display, read_ply_points, trajectory_lineset, view, write_ply
+    from mapping.view import (
+        has_display,
+        read_ply_points,
+        top_axes,
+        trajectory_lineset,
+        view,
+        write_ply,
+    )
     from vo.trajectory import Trajectory
 
     out = args.out
@@ -122,10 +129,12 @@ def view_main(argv: list[str]) -> int:
     trajs = [Trajectory.load(t) for t in args.trajectories]
     labels = [Path(t).name for t in args.trajectories]
     pos = [t.positions for t in trajs]
+    axes = top_axes(trajs[0].poses)
     if args.gt:
         from vo.odometry_report import score
 
         gt = Trajectory.load(args.gt)
+        axes = top_axes(gt.poses)
         aligned = []
         for t, lab in zip(trajs, labels, strict=True):
             sc = score(gt, t)
@@ -142,7 +151,7 @@ def view_main(argv: list[str]) -> int:
         lp, le = trajectory_lineset(pos)
         write_ply(args.export_ply, lp, edges=le)
         print(f"  line set: {args.export_ply}")
-    used, written = view(pos, labels, pts, out, renderer=args.renderer)
+    used, written = view(pos, labels, pts, out, renderer=args.renderer, axes=axes)
     print(f"kartvo view: {len(trajs)} trajectories"
           + (f", {len(pts)} points" if pts is not None else "")
           + f" ({used})" + (f" -> {written}" if written else ""))

@@ -11,6 +11,11 @@ from typing import Any
 
 from mapping import MapError
 
+# 95 % quantiles of the chi-square distribution by degrees of freedom (scipy.stats.chi2.ppf(0.95,
+# d); a table, because importing scipy.stats costs ~1 s of CPU at start-up)
+CHI2_95 = {1: 3.841459, 2: 5.991465, 3: 7.814728, 4: 9.487729, 5: 11.070498, 6: 12.591587,
+           7: 14.067140, 8: 15.507313}
+
 
 @dataclass(frozen=True)
 class MapConfig:
@@ -41,8 +46,27 @@ class MapConfig:
     # because a loop's relative pose comes from one PnP/Sim(3) fit, not a tracked map).
     odom_sigma_rot_deg: float = 0.15
     odom_sigma_trans: float = 0.02
-    odom_sigma_log_scale: float = 0.01     # Sim(3): 1 % scale drift per keyframe step
+    # Sim(3) scale drift per keyframe step: 0.5 % (the UTrack demo run's loops measure 2-6 %
+    # scale change over ~125 keyframes, i.e. ~0.4 % per step as a random walk)
+    odom_sigma_log_scale: float = 0.005
     loop_sigma_factor: float = 2.236
+    # --- VO keyframe graphs (mapping.closure) ------------------------------------------------
+    # Odometry edges between keyframes: the VO's relative pose, rotation sigma and a translation
+    # sigma relative to the edge's length (a monocular map has no unit); loop edges: translation
+    # sigma in units of the median keyframe step. Measured against ground truth on the rendered
+    # UTrack two-lap demo recording (SIFT+BF, 256 keyframes): consecutive-keyframe rotation error
+    # median 0.035 deg (p90 0.092), translation direction error median 0.52 deg (~0.9 % of the
+    # step); verified loops: rotation error median 0.037 deg (p90 0.092), translation ~1-2 % of a
+    # keyframe step. Loops get twice those (one fit each, not a tracked map). Sim(3) ATE there
+    # 0.386 m -> 0.091 m with these, 0.103 m with 6-10x looser sigmas (so not a sharp optimum).
+    vo_sigma_rot_deg: float = 0.05
+    vo_sigma_trans_rel: float = 0.01
+    loop_sigma_rot_deg: float = 0.1
+    loop_sigma_trans_rel: float = 0.05
+    loop_sigma_log_scale: float = 0.05
+    # each keyframe is also joined to this many of its covisible keyframes (ORB-SLAM's essential
+    # graph keeps the strong covisibility edges; a few suffice to stiffen a chain)
+    covisible_edges: int = 3
     # --- loop candidates (mapping.loops) ---------------------------------------------------
     # Keyframes closer than this in time are never loop candidates (ORB-SLAM skips covisible
     # keyframes; a time window does the same for a kart that drives on: 10 s is ~1/3 of a UTrack lap
@@ -58,16 +82,15 @@ class MapConfig:
     ratio: float = 0.7                     # Lowe ratio test; the thesis' 0.7 (vo.config)
     # --- offline bundle adjustment ---------------------------------------------------------
     ba_huber_px: float = 2.0               # Huber on reprojection (ORB-SLAM: sqrt(5.991) px)
-    ba_max_nfev: int = 30
+    ba_max_nfev: int = 30                  # LM iterations per pass
+    ba_outlier_px: float = 4.0             # dropped before the second pass (vo.ba: 4 px too)
     ba_min_obs: int = 2
 
     def cauchy_k(self, dim: int) -> float:
         """The Cauchy scale for a factor of dimension ``dim`` (see ``robust_k``)."""
         if self.robust_k is not None:
             return float(self.robust_k)
-        from scipy.stats import chi2
-
-        return float(chi2.ppf(0.95, dim) ** 0.5)
+        return CHI2_95[dim] ** 0.5
 
     def __post_init__(self) -> None:
         if self.robust not in ("cauchy", "huber", "none", "gnc"):

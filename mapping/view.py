@@ -215,15 +215,23 @@ def _render_open3d(o3d, out: Path, trajectories, points, loops, size) -> Path:
 
 
 def _top_axes(allp: np.ndarray) -> tuple[int, int]:
-    """The two axes with the largest spread (camera trajectories: x/z; world ENU: x/y)."""
+    """The two axes with the largest spread (when no pose says which way is down)."""
     spread = np.ptp(allp, axis=0)
     a, b = sorted(np.argsort(spread)[-2:])
     return int(a), int(b)
 
 
+def top_axes(poses: np.ndarray) -> tuple[int, int]:
+    """The two world axes of a top view: those not along the first camera's down (y) axis
+    (KITTI/TUM camera-frame worlds: x-z; the kart's ENU world: x-y)."""
+    down = np.abs(np.asarray(poses)[0, :3, 1])
+    a, b = sorted(int(i) for i in np.argsort(down)[:2])
+    return a, b
+
+
 def plot_matplotlib(out: Path, trajectories: Sequence[np.ndarray], labels: Sequence[str],
                     points: np.ndarray | None = None, loops: Sequence[np.ndarray] | None = None,
-                    title: str = "") -> Path:
+                    title: str = "", axes: tuple[int, int] | None = None) -> Path:
     """A 3-D view and a top view side by side (Agg)."""
     import matplotlib
 
@@ -231,7 +239,7 @@ def plot_matplotlib(out: Path, trajectories: Sequence[np.ndarray], labels: Seque
     import matplotlib.pyplot as plt
 
     allp = np.concatenate([np.asarray(t).reshape(-1, 3) for t in trajectories])
-    a, b = _top_axes(allp)
+    a, b = axes if axes is not None else _top_axes(allp)
     fig = plt.figure(figsize=(13, 6))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2)
@@ -276,7 +284,8 @@ def _save(fig, out: Path) -> Path:
 def view(trajectories: Sequence[np.ndarray], labels: Sequence[str],
          points: np.ndarray | None = None, out: str | Path | None = None,
          loops: Sequence[np.ndarray] | None = None, renderer: str = "auto",
-         size: tuple[int, int] = (1280, 960)) -> tuple[str, Path | None]:
+         size: tuple[int, int] = (1280, 960), axes: tuple[int, int] | None = None,
+         ) -> tuple[str, Path | None]:
     """Show or render. ``out`` None: an Open3D window (needs a display and Open3D). With ``out``:
     Open3D offscreen, else matplotlib. Returns (what was used, file written or None)."""
     if renderer not in ("auto", "open3d", "matplotlib"):
@@ -299,13 +308,13 @@ def view(trajectories: Sequence[np.ndarray], labels: Sequence[str],
             if renderer == "open3d":
                 raise MapError(f"Open3D cannot render offscreen here ({e})", out) from None
             log.info("Open3D offscreen rendering failed (%s); using matplotlib", e)
-    return "matplotlib", plot_matplotlib(out, trajectories, labels, points, loops)
+    return "matplotlib", plot_matplotlib(out, trajectories, labels, points, loops, axes=axes)
 
 
 def plot_before_after(out: str | Path, gt: np.ndarray | None, before: np.ndarray,
                       after: np.ndarray, loops: np.ndarray | None = None,
                       labels: tuple[str, str] = ("VO", "loop-closed"),
-                      title: str = "") -> Path:
+                      title: str = "", axes: tuple[int, int] | None = None) -> Path:
     """Top view: ground truth, the trajectory before and after loop closure (each already aligned
     to the ground truth by the caller), loop edges (K×2 row indices) drawn on the after one."""
     import matplotlib
@@ -314,7 +323,7 @@ def plot_before_after(out: str | Path, gt: np.ndarray | None, before: np.ndarray
     import matplotlib.pyplot as plt
 
     series = [p for p in (gt, before, after) if p is not None]
-    a, b = _top_axes(np.concatenate(series))
+    a, b = axes if axes is not None else _top_axes(np.concatenate(series))
     fig, ax = plt.subplots(figsize=(8, 7))
     if gt is not None:
         ax.plot(gt[:, a], gt[:, b], color="k", lw=1.5, label="ground truth")

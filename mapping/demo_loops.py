@@ -1,0 +1,109 @@
+"""Demo stage "30-loops": loop closure on the two-lap demo recording — the VO's keyframes,
+VLAD candidates + geometric verification against the ground-truth revisits, the Sim(3) pose graph
+on GTSAM, ATE before/after, a before/after plot with the loop edges and a 3-D view."""
+
+from __future__ import annotations
+
+import csv
+import time
+
+import numpy as np
+
+from vo.demo import DemoContext, DemoSection
+
+MAX_FRAMES_QUICK = 40     # the quick (test) recording has no second lap: no revisits
+
+
+def _revisits(rec, n: int) -> np.ndarray:
+    f = rec / "groundtruth" / "revisits.csv"
+    if not f.exists():
+        return np.zeros(0, dtype=np.int64)
+    with open(f, newline="") as fh:
+        return np.array([int(r["index"]) for r in csv.DictReader(fh) if int(r["index"]) < n],
+                        dtype=np.int64)
+
+
+def stage(ctx: DemoContext) -> DemoSection:
+    from mapping.closure import close_loops
+    from mapping.config import MapConfig
+    from mapping.g2o import write_g2o
+    from mapping.loops import find_loops, score_loops
+    from mapping.view import plot_before_after, top_axes, view
+    from vo.cliutil import progress
+    from vo.config import VOConfig
+    from vo.odometry import run_vo
+    from vo.odometry_report import score
+    from vo.sources import open_source
+    from vo.trajectory import Trajectory
+
+    t0 = time.perf_counter()
+    out = ctx.out / "loops"
+    out.mkdir(parents=True, exist_ok=True)
+    src = open_source(ctx.recording, cam="centre")
+    n = min(len(src), MAX_FRAMES_QUICK) if ctx.quick else len(src)
+    src = open_source(ctx.recording, cam="centre", frames=slice(0, n))
+    res = run_vo(iter(src), src.camera, VOConfig(features="sift", matcher="bf"),
+                 progress=lambda it: progress(it, total=n, desc="odometry (loops)"))
+    t_vo = time.perf_counter() - t0
+    snap = res.map
+    cfg = MapConfig()
+    search = find_loops(snap, cfg)
+    closed = close_loops(snap, search.loops, cfg)
+    tr = Trajectory(res.trajectory.timestamps, closed.poses)
+    write_g2o(out / "keyframe_graph_optimised.g2o", closed.graph, closed.result.poses,
+              closed.result.scales)
+    tr.save(out / "loop_closed_tum.txt", "tum")
+    gt = src.groundtruth
+    rev = _revisits(ctx.recording, n)
+    metrics: dict[str, float | int | str] = {
+        "frames": n, "keyframes": len(snap.keyframes), "candidates verified":
+        search.n_candidates, "loops accepted": len(search.loops),
+        "loops down-weighted": closed.result.loops.n_downweighted,
+        "loop search s": round(search.seconds, 1), "graph s": round(closed.result.seconds, 2),
+        "VO s": round(t_vo, 1)}
+    figures = []
+    ok = True
+    md = [f"VO (SIFT + BF) over {n} frames of the centre camera, {len(snap.keyframes)} "
+          f"keyframes; every keyframe queried against the keyframes at least "
+          f"{cfg.loop_min_separation_s:.0f} s older by VLAD (64 words, trained on the run's "
+          f"keyframes), the nearest {cfg.loop_top_k} verified (essential-matrix inliers, then a "
+          "Sim(3) from shared triangulated points with reprojection inliers in both images); "
+          f"{search.n_candidates} pairs verified, **{len(search.loops)} loops** accepted. "
+          f"Sim(3) pose graph (GTSAM, Cauchy on loops): {closed.result.summary()}."]
+    if gt is not None:
+        s0, s1 = score(gt, res.trajectory), score(gt, tr)
+        if s0 is not None and s1 is not None:
+            metrics["ATE Sim(3) before m"] = round(s0.ate_sim3, 3)
+            metrics["ATE Sim(3) after m"] = round(s1.ate_sim3, 3)
+            metrics["ATE after/before"] = round(s1.ate_sim3 / max(s0.ate_sim3, 1e-12), 3)
+            md.append(f"- ATE (Sim(3)-aligned): {s0.ate_sim3:.3f} m without loop closure, "
+                      f"**{s1.ate_sim3:.3f} m** with it "
+                      f"({100 * s1.ate_sim3 / max(s0.ate_sim3, 1e-12):.0f} %), over "
+                      f"{s0.gt.path_length():.1f} m of ground truth")
+            figures.append(plot_before_after(
+                out / "before_after.png", s1.gt.positions, s0.est_aligned.positions,
+                s1.est_aligned.positions, closed.loop_pairs,
+                title=f"loop closure: ATE {s0.ate_sim3:.3f} -> {s1.ate_sim3:.3f} m",
+                axes=top_axes(s1.gt.poses)))
+            used, f3d = view([s1.gt.positions, s1.est_aligned.positions],
+                             ["ground truth", "loop-closed"], out=out / "view3d.png",
+                             loops=[None, closed.loop_pairs], axes=top_axes(s1.gt.poses))
+            figures.append(f3d)
+            if len(rev):
+                ok = ok and s1.ate_sim3 <= 0.4 * s0.ate_sim3
+        if len(rev):
+            sc = score_loops(snap, search.loops, gt.poses, rev)
+            metrics["revisit keyframes"] = sc.revisit_keyframes
+            metrics["recall"] = round(sc.recall, 3)
+            metrics["false loops"] = sc.false_loops
+            md.append(f"- ground-truth revisits at keyframes: {sc.found} of "
+                      f"{sc.revisit_keyframes} closed (recall {sc.recall:.2f}); false loops "
+                      f"{sc.false_loops}; loop rotation error median "
+                      f"{np.median(sc.rot_err_deg) if sc.loops else float('nan'):.3f} deg")
+            ok = ok and sc.recall >= 0.9 and sc.false_loops == 0
+        else:
+            md.append("- this recording has no ground-truth revisits (the quick demo covers "
+                      "part of one lap), so there is nothing to close")
+    md.append(f"- stage time {time.perf_counter() - t0:.1f} s (VO {t_vo:.1f} s)")
+    return DemoSection(title="Loop closure (pose graph)", markdown="\n".join(md),
+                       metrics=metrics, figures=figures, ok=ok)
