@@ -24,7 +24,9 @@ def test_odometry_writes_one_pose_per_frame(tmp_path, capsys):
     assert "12 frames" in text and "ms/frame" in text and "failures: 0" in text
     assert "ATE (Sim(3)-aligned)" in text
     ate = float(text.split("ATE (Sim(3)-aligned) ")[1].split(" m")[0])
-    assert ate < 0.05
+    # measured 0.0083 m; 12-frame runs from starts 0-5: 0.0083 0.0069 0.0098 0.0098 0.0142
+    # 0.0152 m (std 0.0033): 0.0083 + 2 x 0.0033 = 0.015, and the 0.0152 of start 5 inside
+    assert ate < 0.02
     assert plot.stat().st_size > 10_000
 
 

@@ -40,24 +40,63 @@ def test_kitti_sift_bf_accuracy(kitti_frames, sift_bf):
     assert len(tr) == len(frames) == 51
     np.testing.assert_allclose(tr.timestamps, src.groundtruth.timestamps)
     e = ate(src.groundtruth, tr, "sim3").rmse
-    assert e <= 0.08                        # measured 0.025 m over 59.9 m
+    # measured 0.0249 m over 59.9 m; over start offsets 0-5: 0.0249 0.0223 0.0218 0.0202
+    # 0.0200 0.0186 m, std 0.0022 (notes/helpers/vo_spreads.md): 0.0249 + 3 x 0.0022
+    assert e <= 0.032
     assert len(st.failed) == 0
     assert st.keyframes >= 10 and np.median(st.inliers) >= 60
     assert np.mean(st.matches_after) < np.mean(st.matches_before)
 
 
-def test_kitti_orb_bf_accuracy(kitti_frames):
+ORB_STARTS = (0, 1, 2, 3, 4)
+
+
+def _over_starts(kitti_frames, cfg: VOConfig, starts=ORB_STARTS) -> list[float]:
     src, frames = kitti_frames
-    res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="bf"))
-    # measured 0.094 m (ORB is chaotic here: 0.05-0.26 m over start offsets 0-4)
-    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.15
+    out = []
+    for s in starts:
+        res = run_vo(frames[s:], src.camera, cfg)
+        out.append(ate(src.groundtruth.subset(np.arange(s, len(frames))), res.trajectory,
+                       "sim3").rmse)
+    return out
+
+
+def test_kitti_orb_bf_over_start_offsets(kitti_frames):
+    """ORB is chaotic on kitti06 (the scaffolding at frames ~20-28 gives 20-35 PnP inliers),
+    so it is judged over five start offsets."""
+    e = _over_starts(kitti_frames, VOConfig(features="orb", matcher="bf"))
+    # measured starts 0-4: 0.060 0.075 0.062 0.097 0.049 m (median 0.062); starts 5-9: 0.062
+    # 0.080 0.824 0.099 0.152 (median 0.099): the median of five moves by ~0.04 m between
+    # sets of starts, so median <= 0.062 + 2 x 0.026 (~0.12). The worst start is NOT under
+    # control: start 7 reaches 0.82 m (1 in 10 starts; issue 9's "worst" is not met for
+    # ORB+BF), so the worst is only checked against losing the trajectory altogether.
+    assert np.median(e) <= 0.12, e
+    assert max(e) <= 1.0, e
+
+
+def test_kitti_orb_flann_over_start_offsets(kitti_frames):
+    e = _over_starts(kitti_frames, VOConfig(features="orb", matcher="flann"))
+    # measured starts 0-4: 0.098 0.260 0.126 0.029 0.223 m (median 0.126); starts 5-9:
+    # 0.104 0.035 0.076 0.023 0.078 (median 0.076); worst of the ten 0.26 m
+    assert np.median(e) <= 0.2, e            # 0.126 + 2 x 0.035
+    assert max(e) <= 0.5, e                  # 0.26 + 3 x std 0.08 of the ten
 
 
 def test_kitti_orb_klt_accuracy(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="klt"))
-    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.08   # measured 0.028 m
+    # measured 0.0324 m; starts 0-9: 0.032 0.031 0.036 0.045 0.034 0.033 0.026 0.022 0.047
+    # 0.035 m (std 0.0077): 0.032 + 2 x 0.0077 = 0.048
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.05
     assert res.stats.keyframes < len(frames) // 2                       # KLT: sparse keyframes
+
+
+def test_kitti_rootsift_bf_accuracy(kitti_frames):
+    src, frames = kitti_frames
+    res = run_vo(frames, src.camera, VOConfig(features="rootsift", matcher="bf"))
+    # measured 0.0349 m; starts 0-5: 0.035 0.033 0.030 0.030 0.026 0.021 m (std 0.0049)
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.045
+    assert len(res.stats.failed) == 0
 
 
 def _drop_ids(phase: int, n: int = 51) -> list[int]:
@@ -150,11 +189,13 @@ def test_kitti_camera_height_gives_metric_scale(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(camera_height=1.65))
     gt = src.groundtruth
-    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05          # measured 0.035 m
+    # measured 0.035 m; starts 0-5: 0.035 0.041 0.043 0.025 0.035 0.047 m (std 0.0075)
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05
     e_se3 = ate(gt, res.trajectory, "se3").rmse
-    # measured 0.041 m (0.07 %) with the frame-to-frame road tracks (keyframe map points alone:
-    # 0.45 m, 0.75 %)
-    assert e_se3 <= 0.02 * gt.path_length()
+    # measured 0.041 m (0.068 %) with the frame-to-frame road tracks (keyframe map points
+    # alone: 0.45 m, 0.75 %); over start offsets 0-5: 0.068 0.177 0.137 0.417 0.064 0.253 %
+    # (std 0.13 %): 0.068 + 3 x 0.13 ~ 0.5 % (the 0.42 % of start 3 stays inside)
+    assert e_se3 <= 0.005 * gt.path_length()
     assert res.stats.ground_keyframes >= 20                      # measured 93 planes
 
 
