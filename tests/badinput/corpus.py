@@ -681,3 +681,17 @@ case("out-lane-steer-plot-not-a-figure", "lane steer {d}/rec --plot {d}/plot.csv
 case("ok-odometry-rerun-inside-source", "odometry {d}/seq -o {d}/seq/est.txt -q",
      merge(SEQ, {"seq/est.txt": b.tum_text()}), rc=0, replaces=("seq/est.txt",))
 case("ok-odometry-estimate-does-not-move", "odometry {d}/seq -o {d}/est.txt -q", SEQ, rc=0)
+# a folder where a file is expected
+for fid, (argv, files, why) in {
+    "lane-eval-labels": ("lane eval {d}/lab {d}/lab/labels.json", LAB(), "lab"),
+    "lane-eval-detections": ("lane eval {d}/lab/labels.json {d}/lab", LAB(), "lab"),
+    "lane-preset": ("lane detect {d}/one.png -o {d}/det.json --preset {d}/sub",
+                    {"one.png": b.png(), "sub/x": "1"}, "sub"),
+    "vo-config": ("odometry {d}/imgs --calib {d}/cam.json --config {d}/sub -o {d}/t.txt",
+                  merge(ODO_FILES, {"sub/x": "1"}), "sub"),
+    "eval-times": ("eval {d}/k.txt {d}/k.txt --gt-times {d}/sub --est-times {d}/sub",
+                   {"k.txt": b.kitti_text(6), "sub/x": "1"}, "sub"),
+    "sim-rig": (f"{SIM} --rig {{d}}/sub", {"sub/x": "1"}, "sub"),
+    "sim-track": (f"{SIM} --track {{d}}/sub", {"sub/x": "1"}, "sub"),
+}.items():
+    case(f"folder-as-file-{fid}", argv, files, why)
