@@ -198,8 +198,10 @@ def load_rig(path: str) -> list[CameraSpec]:
     p = Path(path)
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise VOError(f"cannot read rig file: {e.__class__.__name__}", p) from None
+    except (OSError, UnicodeDecodeError) as e:
+        from vo.sources.base import read_error
+
+        raise VOError(f"cannot read rig file: {read_error(e)}", p) from None
     except json.JSONDecodeError as e:
         raise VOError(f"rig file is not valid JSON ({e.msg})", p) from None
     return rig_from_dict(d, str(p))
