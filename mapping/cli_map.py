@@ -64,6 +64,8 @@ def build_main(argv: list[str]) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace an existing map")
     args = p.parse_args(argv)
     apply_common(args)
+    for name in ("distributed", "tornado", "bokeh"):   # Dask's INFO chatter
+        logging.getLogger(name).setLevel(logging.WARNING)
     from mapping.geomap import build_map, check_output
 
     check_output(Path(args.out), args.overwrite)

@@ -82,11 +82,37 @@ class MapLocaliser:
         verified = [c for c in cands if c.verification.ok]
         return QueryResult(tuple(cands[:max(k, 1)]), self.position(verified), len(verified))
 
-    def position(self, verified: list[Candidate], top: int = 3) -> np.ndarray | None:
-        """Inlier-weighted mean of the camera positions of the best verified map frames."""
+    def position(self, verified: list[Candidate], top: int = 5) -> np.ndarray | None:
+        """The query camera's centre in the map's frame from the best verified map frames.
+
+        Where the map frames' orientations are known and at least two of them give a
+        translation direction, the rays from their centres towards the query (direction
+        ``R_wc_map @ -R^T t``) are intersected in the least-squares sense; the intersection is
+        kept when the rays cross at an angle (smallest eigenvalue of sum(I - d d^T) >= 0.05),
+        lies in front of every ray and within 5 m of the best map frame. Otherwise: the best
+        verified map frame's position."""
         if not verified:
             return None
         best = verified[:top]
-        w = np.array([c.inliers for c in best], dtype=np.float64)
-        P = self.gm.position[[c.map_row for c in best]]
-        return (w[:, None] * P).sum(0) / w.sum()
+        p0 = self.gm.position[best[0].map_row]
+        A, b, rays = np.zeros((3, 3)), np.zeros(3), []
+        for c in best:
+            v = c.verification
+            Rw = self.gm.R_wc[c.map_row]
+            if v.kind != "ok" or not np.isfinite(Rw).all():
+                continue
+            d = Rw @ (-v.R.T @ v.t)
+            d /= np.linalg.norm(d)
+            P = np.eye(3) - np.outer(d, d)
+            w = float(c.inliers)
+            A += w * P
+            b += w * P @ self.gm.position[c.map_row]
+            rays.append((self.gm.position[c.map_row], d))
+        if len(rays) >= 2:
+            ev = np.linalg.eigvalsh(A / A.trace() * 3.0)
+            if ev[0] >= 0.05:
+                x = np.linalg.solve(A, b)
+                if all(float((x - c0) @ d) > 0 for c0, d in rays) and \
+                        np.linalg.norm(x - p0) <= 5.0:
+                    return x
+        return p0.copy()
