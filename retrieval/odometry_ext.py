@@ -93,7 +93,7 @@ class MapScaleExtension:
         loc = MapLocaliser(gm, cam)
         qs = keyframe_queries(snap, run.source, gm.config.features, gm.config.n_features)
         poses = run.trajectory.poses
-        rows, pos, w, n_q = [], [], [], 0
+        rows, pos, w, n_q, kept = [], [], [], 0, []
         from vo.cliutil import progress
 
         for row, xy, desc in progress(qs, total=len(qs), desc="map retrieval",
@@ -101,7 +101,11 @@ class MapScaleExtension:
             n_q += 1
             if row >= len(poses):
                 continue
-            r = loc.query(xy, desc, k=1)
+            r = loc.query(xy, desc, k=5)
+            kept.append({"row": int(row), "frame": int(run.frame_ids[row]) if row < len(
+                run.frame_ids) else int(row), "map_frames": [c.map_frame for c in r.candidates],
+                "inliers": [c.inliers for c in r.candidates],
+                "position": None if r.position is None else [float(v) for v in r.position]})
             if r.position is not None:
                 rows.append(row)
                 pos.append(r.position)
@@ -127,7 +131,8 @@ class MapScaleExtension:
         atomic_write_json(js, {"format": "kartvo-map-scale/1", "map": str(args.map),
                                "keyframes_queried": n_q, "verified": len(rows),
                                "window": args.map_window, "median_scale": float(
-                                   np.median(s_all)), "windows": series})
+                                   np.median(s_all)), "windows": series,
+                               "retrievals": kept})
         png = out.with_suffix(".scale.png")
         plot_scale(png, series, tr, gm.position, f"{Path(args.source).name} on "
                    f"{Path(args.map).name}")

@@ -37,9 +37,10 @@ class Vocabulary:
         return np.argmin(d2, axis=1)
 
 
-def sample_descriptors(descs: Sequence[np.ndarray], per_image: int, seed: int = 0
-                       ) -> np.ndarray:
-    """At most ``per_image`` descriptors of each image, drawn without replacement."""
+def sample_descriptors(descs: Sequence[np.ndarray], per_image: int, seed: int = 0,
+                       max_total: int = 50_000) -> np.ndarray:
+    """At most ``per_image`` descriptors of each image, drawn without replacement, at most
+    ``max_total`` in all (0 = no cap)."""
     rng = np.random.default_rng(seed)
     out = []
     for d in descs:
@@ -49,7 +50,12 @@ def sample_descriptors(descs: Sequence[np.ndarray], per_image: int, seed: int = 
         out.append(d)
     if not out:
         raise RetrievalError("no descriptors to train a vocabulary from")
-    return np.concatenate(out, axis=0)
+    X = np.concatenate(out, axis=0)
+    if max_total and len(X) > max_total:
+        # big maps: a uniform subsample keeps the k-means cost bounded (64 words need far
+        # fewer than 50 000 samples)
+        X = X[np.sort(rng.choice(len(X), max_total, replace=False))]
+    return X
 
 
 def _sq_dists(X: np.ndarray, C: np.ndarray) -> np.ndarray:

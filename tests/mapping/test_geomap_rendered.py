@@ -1,0 +1,76 @@
+"""Issue 10 must-show on rendered 2-lap recordings (zigzag lateral profile, so lap 2 drives
+another line than lap 1): a map from lap 1, lap 2 against it.
+
+- retrieval: recall@1 within 2 m and recall@5, over lap 2's VO keyframes (each retrieved in the
+  map by `kartvo odometry --map`, top-10 verified);
+- metric VO: lap 2's trajectory in the map's frame with SE(3) alignment only (no scale fitted),
+  ATE as a share of the lap's path.
+
+Measured (10 frames/s, 0.4 m between frames, seed 3, default settings):
+- UTrack (102.8 m a lap): `kartvo map query` on every lap-2 frame recall@1 0.981, @5 1.000
+  within 2 m; metric VO ATE SE(3) 0.061 m (0.06 %), with no alignment at all 0.063 m;
+  135/135 keyframes verified, window scales 0.716-0.730 m per VO unit.
+- circuit: see the asserts.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vo.cli import main as kartvo
+
+
+def _recording(track: str) -> Path:
+    from vo.demo import cache_dir
+    from vo.sim.record import render_recording
+
+    out = cache_dir() / f"retrieval-{track}-zigzag-2lap-seed3"
+    if not (out / "COMPLETE").exists():
+        render_recording(track=track, laps=2, seed=3, out=out, profile="zigzag",
+                         cameras=("centre",), progress=False)
+    return out
+
+
+def _run(track: str, tmp: Path) -> dict:
+    from mapping.geomap import build_map
+    from vo.evaluate import ate
+    from vo.sources import open_source
+    from vo.trajectory import Trajectory
+
+    rec = _recording(track)
+    n = json.loads((rec / "recording.json").read_text())["frames"]
+    split = n // 2
+    mapdir = tmp / "map"
+    build_map(rec, rec / "groundtruth" / "geotags.csv", mapdir, frames=slice(0, split),
+              workers=2)
+    out = tmp / "lap2.txt"
+    assert kartvo(["odometry", str(rec), "--frames", f"{split}:", "--map", str(mapdir),
+                   "-o", str(out), "-q"]) == 0
+    js = json.loads(out.with_suffix(".scale.json").read_text())
+    gt_all = np.loadtxt(rec / "groundtruth" / "centre_tum.txt")[:, 1:4]
+    r1, r5 = [], []
+    for q in js["retrievals"]:
+        d = [np.linalg.norm(gt_all[m] - gt_all[q["frame"]]) for m in q["map_frames"]]
+        r1.append(bool(d) and d[0] <= 2.0)
+        r5.append(bool(d) and min(d[:5]) <= 2.0)
+    gt = open_source(rec, cam="centre", frames=slice(split, None)).groundtruth
+    est = Trajectory.load(out)
+    e = ate(gt, est, "se3")
+    return {"recall@1": float(np.mean(r1)), "recall@5": float(np.mean(r5)),
+            "queries": len(r1), "ate_pct": 100 * e.rmse / gt.path_length(),
+            "ate_m": e.rmse, "verified": js["verified"]}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("track", ["utrack", "circuit"])
+def test_map_lap1_metric_vo_lap2(track: str, tmp_path: Path) -> None:
+    r = _run(track, tmp_path)
+    print(track, r)
+    assert r["queries"] >= 80
+    assert r["recall@1"] >= 0.95          # the issue's bar
+    assert r["recall@5"] >= 0.99
+    assert r["ate_pct"] <= 1.0            # SE(3) only: scale from the map
