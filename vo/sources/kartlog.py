@@ -82,15 +82,18 @@ def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
 
 
 def _load_camera(p: Path) -> PinholeCamera:
+    """A camera's intrinsics.json (checked like any calibration file: the error names it)."""
+    from vo.camera import camera_from_json_text
+
     try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-        return PinholeCamera(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]),
-                             int(d["width"]), int(d["height"]),
-                             tuple(float(x) for x in d.get("distortion", d.get("dist", [])) or ()))
+        text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise VOError("missing intrinsics.json for this camera (or pass a camera)", p) from None
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise VOError(f"bad intrinsics.json ({e.__class__.__name__}: {e})", p) from None
+    except (OSError, UnicodeDecodeError) as e:
+        from vo.sources.base import read_error
+
+        raise VOError(f"cannot read: {read_error(e)}", p) from None
+    return camera_from_json_text(text, p)
 
 
 class KartLog:
