@@ -89,3 +89,29 @@ def test_interrupted_build_resumes(rec: Path, tmp_path: Path) -> None:
                   workers=1, processes=False, chunk=4)
     assert r.chunks_resumed == len(saved) and r.frames == 24
     assert len(load_map(out)) == 24
+
+
+def test_build_on_an_existing_scheduler(rec: Path, tmp_path: Path) -> None:
+    from dask.distributed import LocalCluster
+
+    cfg = RetrievalConfig(n_features=300, vocab_size=16, pca_dim=4)
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cl:
+        r = build_map(rec, rec / "groundtruth" / "geotags.csv", tmp_path / "m", cfg,
+                      frames=slice(0, 8), scheduler=cl.scheduler_address)
+    assert r.workers == 1 and len(load_map(tmp_path / "m")) == 8
+
+
+def test_unreachable_scheduler_is_one_line(rec: Path, tmp_path: Path, capsys) -> None:
+    assert kartvo(["map", "build", str(rec), "-o", str(tmp_path / "m"), "--scheduler",
+                   "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kartvo: error:") and "Dask scheduler" in err
+    assert "Traceback" not in err
+
+
+def test_odometry_map_refused_before_the_run(rec: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "t.txt"
+    assert kartvo(["odometry", str(rec), "--map", str(tmp_path / "nope"), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kartvo: error:") and "map folder not found" in err
+    assert not out.exists()
