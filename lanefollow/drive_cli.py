@@ -145,7 +145,7 @@ def _sim(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
     return 0
 
 
-def _kart(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:  # pragma: no cover - hardware
+def _kart(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
     from lanefollow.can import CanLink, KartCodec, open_bus
     from lanefollow.controller import Controller, ThreadedLoop
     from lanefollow.parts import Grabber, opencv_camera
@@ -185,17 +185,26 @@ def _kart(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:  # pragma: no 
     def keys() -> None:
         print("kartvo drive: 'e' engage, 'd' disengage, 'r' reset after a halt, 'q' quit",
               file=sys.stderr)
-        for line in sys.stdin:
-            c = line.strip().lower()[:1]
-            if c == "e":
-                ctl.engage("operator engage (terminal)")
-            elif c == "d":
-                ctl.disengage("operator disengage (terminal)")
-            elif c == "r":
-                ctl.reset("operator reset (terminal)")
-            elif c == "q":
-                loop.stop()
-                return
+        try:
+            lines = iter(sys.stdin)
+            for line in lines:
+                if not _key(line):
+                    return
+        except (OSError, ValueError):  # no usable terminal (a service, a test): keys are off
+            return
+
+    def _key(line: str) -> bool:
+        c = line.strip().lower()[:1]
+        if c == "e":
+            ctl.engage("operator engage (terminal)")
+        elif c == "d":
+            ctl.disengage("operator disengage (terminal)")
+        elif c == "r":
+            ctl.reset("operator reset (terminal)")
+        elif c == "q":
+            loop.stop()
+            return False
+        return True
 
     threading.Thread(target=keys, daemon=True).start()
     if args.engage:

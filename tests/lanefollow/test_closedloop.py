@@ -188,3 +188,26 @@ def test_demo_stage_quick(tmp_path: Path) -> None:
     assert sec.ok, sec.markdown
     assert sec.figures[0].is_file() and (tmp_path / "demo" / "drive_report.json").is_file()
     assert sec.metrics["off-track events"] == 0
+
+
+def test_drive_kart_mode_with_video_cameras_and_virtual_bus(tmp_path: Path, capsys) -> None:
+    """The kart path (threads, OpenCV captures, a real bus spec) with videos standing in for
+    the cameras and no ECU on the bus: it never engages (no heartbeat) and stops cleanly."""
+    import cv2
+
+    from vo.sources import open_source
+
+    vid = tmp_path / "cam.avi"
+    w = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 30, (848, 480))
+    for i in range(60):
+        w.write(np.full((480, 848, 3), 40 + i, np.uint8))
+    w.release()
+    rec = tmp_path / "rec"
+    rc = kartvo(["drive", "--can", "virtual:test-kart-mode", "--cameras",
+                 f"{vid},{vid},{vid}", "--duration", "1.0", "--engage", "--record", str(rec),
+                 "-q"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["ticks"] >= 5 and out["transitions"] == []
+    src = open_source(rec, cam="centre")
+    assert len(src) > 0 and np.all(src.controls["throttle"] == 0)
