@@ -87,7 +87,8 @@ def stage(ctx: DemoContext) -> DemoSection:
                 axes=top_axes(s1.gt.poses)))
             used, f3d = view([s1.gt.positions, s1.est_aligned.positions],
                              ["ground truth", "loop-closed"], out=out / "view3d.png",
-                             loops=[None, closed.loop_pairs], axes=top_axes(s1.gt.poses))
+                             loops=[None, closed.loop_pairs], axes=top_axes(s1.gt.poses),
+                             renderer="matplotlib")   # report figure: no Open3D start-up
             figures.append(f3d)
             if len(rev):
                 ok = ok and s1.ate_sim3 <= 0.4 * s0.ate_sim3
