@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mapping import MapError
-from vo.cliutil import apply_common, make_parser
+from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser
 
 
 def check_output_path(path: str | Path) -> Path:
@@ -41,6 +41,7 @@ def optimise_main(argv: list[str]) -> int:
                    help="batch Levenberg-Marquardt (default) or incremental ISAM2")
     p.add_argument("--save-graph", help="also write the graph with the optimised vertices (g2o)")
     p.add_argument("--loops-csv", help="write per-loop residuals and weights here (CSV)")
+    add_config_options(p, "map")
     args = p.parse_args(argv)
     apply_common(args)
     out = check_output_path(args.out)
@@ -48,13 +49,12 @@ def optimise_main(argv: list[str]) -> int:
         if extra:
             check_output_path(extra)
 
-    from mapping.config import MapConfig
     from mapping.g2o import read_g2o, write_g2o
     from mapping.posegraph import optimise
     from vo.trajectory import Trajectory
 
+    cfg = config_from_args(args, "map")
     g = read_g2o(args.graph)
-    cfg = MapConfig()
     method = "gnc" if args.robust == "gnc" else args.method
     res = optimise(g, cfg, method=method, robust=args.robust)
     Trajectory(g.ids.astype(np.float64), res.poses).save(out, args.format)

@@ -13,7 +13,9 @@ Monocular (Sim(3)) graphs use this project's variant, one more value for the sca
                                                         log-scale)
 
 Edges between consecutive vertex ids are odometry; any other edge is a loop (it gets the robust
-kernel). ``FIX id`` lines are accepted (the smallest vertex id is the gauge anyway); ``#`` starts
+kernel), unless a comment line ``# kartvo odometry i j`` (which this writer adds for such edges,
+e.g. covisibility edges of a keyframe graph; g2o and GTSAM skip comments) marks it as odometry.
+``FIX id`` lines are accepted (the smallest vertex id is the gauge anyway); ``#`` starts
 a comment. Anything else — 2-D types, unknown tags, wrong value counts, NaN, edges to missing
 vertices, non-positive-definite information, disconnected graphs — is a :class:`MapError` naming
 the file and line.
@@ -95,7 +97,13 @@ def read_g2o(path: str | Path) -> PoseGraph:
     vposes: list[np.ndarray] = []
     vscales: list[float] = []
     edges: list[tuple[int, int, np.ndarray, float, np.ndarray, int]] = []
+    marked: set[tuple[int, int]] = set()
     for lineno, raw in enumerate(text.splitlines(), 1):
+        if raw.startswith("# kartvo odometry "):
+            t = raw.split()
+            if len(t) == 5 and t[3].isdigit() and t[4].isdigit():
+                marked.add((int(t[3]), int(t[4])))
+            continue
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -173,7 +181,7 @@ def read_g2o(path: str | Path) -> PoseGraph:
                 raise MapError(f"line {lineno}: edge {a}-{b} refers to vertex {v}, which the "
                                "file does not define", path)
         ei[k], ej[k], eT[k], es[k], einfo[k] = row[a], row[b], T, s, info
-        eloop[k] = abs(a - b) != 1
+        eloop[k] = abs(a - b) != 1 and (a, b) not in marked
     g = object.__new__(PoseGraph)      # validate with the file's name in the message
     for name, value in (("ids", ids), ("poses", poses), ("scales", scales), ("edge_i", ei),
                         ("edge_j", ej), ("edge_T", eT), ("edge_s", es), ("edge_info", einfo),
@@ -212,6 +220,11 @@ def write_g2o(path: str | Path, g: PoseGraph, poses: np.ndarray | None = None,
             vals.append(g.edge_s[k])
         info = g.edge_info[k][np.ix_(inv, inv)]
         vals.extend(info[iu])
-        lines.append(f"{etag} {int(g.ids[g.edge_i[k]])} {int(g.ids[g.edge_j[k]])} "
-                     + " ".join(_fmt(v) for v in vals))
+        a, b = int(g.ids[g.edge_i[k]]), int(g.ids[g.edge_j[k]])
+        if not g.edge_loop[k] and abs(a - b) != 1:
+            lines.append(f"# kartvo odometry {a} {b}")
+        elif g.edge_loop[k] and abs(a - b) == 1:
+            raise MapError(f"loop edge {a}-{b} joins consecutive ids: g2o files cannot mark it",
+                           path)
+        lines.append(f"{etag} {a} {b} " + " ".join(_fmt(v) for v in vals))
     return atomic_write_text(path, "\n".join(lines) + "\n")

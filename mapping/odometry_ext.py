@@ -47,6 +47,7 @@ class LoopClosureExtension:
             p = Path(args.loop_plot).parent
             if not p.is_dir():
                 raise MapError("the folder of --loop-plot does not exist", p)
+        _map_config(args)          # [map] settings from --config / --set: bad ones fail now
 
     def configure(self, args: argparse.Namespace, cfg):
         if cfg.matcher == "klt":
@@ -55,7 +56,6 @@ class LoopClosureExtension:
 
     def apply(self, run):
         from mapping.closure import close_loops
-        from mapping.config import MapConfig
         from mapping.loops import find_loops
         from vo.commands.odometry import replace_trajectory
         from vo.trajectory import Trajectory
@@ -64,7 +64,7 @@ class LoopClosureExtension:
         snap = run.result.map
         if snap is None or len(snap.keyframes) < 2:
             raise MapError("the VO run left fewer than two keyframes: nothing to close")
-        cfg = MapConfig()
+        cfg = _map_config(args)
         metric = run.config.camera_height is not None
         search = find_loops(snap, cfg)
         closed = close_loops(snap, search.loops, cfg, sim3=not metric)
@@ -101,6 +101,16 @@ class LoopClosureExtension:
             artifacts["loop plot"] = str(plot_closure(args.loop_plot, gt, run.trajectory, tr,
                                                       closed.loop_pairs))
         return replace_trajectory(run, tr, *lines, **artifacts)
+
+
+def _map_config(args: argparse.Namespace):
+    """MapConfig from the [map] table of --config files and --set map.KEY=VALUE."""
+    from mapping.config import MapConfig
+    from vo.cliutil import config_from_args
+
+    if not hasattr(args, "config"):
+        return MapConfig()
+    return config_from_args(args, "map")
 
 
 def save_graph(folder: Path, closed, search) -> dict[str, str]:

@@ -170,3 +170,25 @@ def test_optimise_single_vertex_graph(tmp_path: Path):
     f.write_text("VERTEX_SE3:QUAT 7 1 2 3 0 0 0 1\n")
     res = optimise(read_g2o(f))
     np.testing.assert_allclose(res.poses[0, :3, 3], [1, 2, 3])
+
+
+def test_non_consecutive_odometry_edges_keep_their_kind(tmp_path: Path):
+    """Keyframe graphs join covisible keyframes with odometry (non-robust) edges; the file marks
+    them with a comment g2o and GTSAM skip, so they do not come back as loops."""
+    import gtsam
+
+    from mapping.posegraph import PoseGraph
+
+    g, _ = _square_loop(n_side=3)
+    T, _ = relative(g.poses[2], g.poses[5])
+    h = PoseGraph(ids=g.ids, poses=g.poses, scales=g.scales,
+                  edge_i=np.r_[g.edge_i, 2], edge_j=np.r_[g.edge_j, 5],
+                  edge_T=np.concatenate([g.edge_T, T[None]]), edge_s=np.r_[g.edge_s, 1.0],
+                  edge_info=np.concatenate([g.edge_info, g.edge_info[:1]]),
+                  edge_loop=np.r_[g.edge_loop, False], sim3=False)
+    f = write_g2o(tmp_path / "k.g2o", h)
+    assert "# kartvo odometry 2 5" in f.read_text()
+    back = read_g2o(f)
+    np.testing.assert_array_equal(back.edge_loop, h.edge_loop)
+    gg, _ = gtsam.readG2o(str(f), True)
+    assert gg.size() == len(h.edge_i)
