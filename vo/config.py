@@ -123,9 +123,6 @@ class VOConfig:
     # before the map is used, so the result is identical to solving in line.
     ba_async: bool = True
     ba_huber_px: float = 1.5
-    # Older keyframes held fixed in the window's problem with their observations of its points
-    # (scale from structure seen across more keyframes; 0 = the window alone).
-    ba_anchors: int = 0
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).
     camera_height: float | None = None
@@ -135,18 +132,18 @@ class VOConfig:
     # slowly, so keyframe scales are averaged with a Gaussian of this many keyframes.
     ground_window: float = 50.0
     max_lost: int = 3                   # frames lost in a row before the map is restarted
-    # With too few matches to the keyframe (a bend facing a low-texture hedge), descriptor modes
-    # still look for the window's map points by projection from the prediction before giving
-    # the frame up as lost (else: filled, and after max_lost such frames a map restart).
-    guided_when_lost: bool = False
     # When PnP fails, the essential matrix to the keyframe gives the direction of the motion;
-    # its length comes from the map points among its inliers (their depths against a unit-
-    # baseline triangulation), else from the constant-velocity prediction, which has no timing
-    # when the timestamps carry none (a dropped frame then predicts a single step).
+    # its length comes from the constant-velocity prediction (without timing in the timestamps a
+    # dropped frame predicts a single step) or, if set, from the map points among its inliers
+    # (their keyframe depths against a unit-baseline triangulation; needs no timing). Measured
+    # on the kitti06 drop protocol (bench/vo_drop_bench.py, 30 runs): 7 runs change, 4 better
+    # 3 worse, ratio to the all-frames median 1.35 -> 1.33 (spread 0.09): no gain shown, so off.
     recover_scale_from_map: bool = False
     # The restarted map's scale: its first baseline is the distance covered at the speed before
-    # the loss (else: the old map's median depth given to the new scene, which put a circuit
-    # run's new map 3x off when a near hedge replaced a far view; issue 9).
+    # the loss. Else the old map's median depth is given to the new scene (issue 9: a circuit
+    # run's new map came back 3x off where a near hedge replaced a far view). Measured on 20-frame
+    # gaps at five places of a rendered lap: scale after / before the restart 0.94-1.09 (with
+    # the depth rule 0.95-1.51; tests/vo/test_vo_synthetic.py).
     restart_scale_from_motion: bool = True
     # ---- misc ---------------------------------------------------------------------------------
     max_frames: int | None = None
@@ -205,7 +202,7 @@ class VOConfig:
                     "orb_fast_threshold": 1, "min_inliers": 5,
                     "min_pnp_points": 4, "pnp_iterations": 1, "kf_min_points": 0,
                     "kf_max_gap": 1, "kf_critical_points": 0, "ba_iterations": 1, "ba_every": 1,
-                    "ground_min_points": 3, "max_lost": 0, "ba_anchors": 0}
+                    "ground_min_points": 3, "max_lost": 0}
         for name, lo in at_least.items():
             if getattr(self, name) < lo:
                 bad(f"{name} must be at least {lo}, got {getattr(self, name)}")

@@ -93,6 +93,8 @@ class MonocularVO:
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # before the map exists
         self._init_depth = 10.0      # median depth (map units) given to a new map
         self._lost = 0               # consecutive frames filled by prediction
+        # (speed, in time?) before the last map restart, until the new map has its scale
+        self._restart_speed: tuple[float, bool] | None = None
         self._map_start = 0          # first keyframe id of the current map (after a restart)
         f = 0.5 * (camera.fx + camera.fy)
         self._init_par_px = cfg.parallax_px(cfg.init_parallax_deg, f)
@@ -370,6 +372,8 @@ class MonocularVO:
         if ob is not None and self._lost >= self.cfg.max_lost and self.kf is not None:
             if self.initialised:
                 self._init_depth = self._median_depth(self.kf)
+                if self.cfg.restart_scale_from_motion:
+                    self._restart_speed = self._speed()
             self.initialised = False
             self._pending.clear()
             kf = self._new_keyframe(len(self.records), T, ob, image, None, None)
@@ -386,6 +390,27 @@ class MonocularVO:
             return FrameRecord(kf.id, np.eye(4), ts, "filled", 0, n_before, n_after)
         return FrameRecord(self.kf.id, T @ inv_T(self.kf.T_cw), ts, "filled", 0,
                            n_before, n_after)
+
+    def _speed(self) -> tuple[float, bool] | None:
+        """Speed over the last two tracked frames, in map units per second (``True``: the
+        timestamps increase) or per frame (``False``); ``None`` without two such frames."""
+        if len(self._last_T) < 2:
+            return None
+        (f0, t0, T0), (f1, t1, T1) = self._last_T
+        d = float(np.linalg.norm(inv_T(T1)[:3, 3] - inv_T(T0)[:3, 3]))
+        if np.isfinite([t0, t1]).all() and t1 > t0:
+            return d / (t1 - t0), True
+        return (d / (f1 - f0), False) if f1 > f0 else None
+
+    def _restart_baseline(self, frame: int, kf_frame: int) -> float | None:
+        """After a map restart: the distance between frames ``kf_frame`` and ``frame`` at the
+        speed before the loss (``None`` if there was no restart or no speed)."""
+        if self._restart_speed is None:
+            return None
+        v, in_time = self._restart_speed
+        dt = (self._frame_time(frame) - self._frame_time(kf_frame) if in_time
+              else float(frame - kf_frame))
+        return v * dt if np.isfinite(dt) and v * dt > 0 else None
 
     def _median_depth(self, kf: Keyframe) -> float:
         ok = self.map.valid(kf.pids)
@@ -453,6 +478,13 @@ class MonocularVO:
                                 cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
             if ok.sum() >= max(cfg.min_pnp_points, 40):
                 s = self._init_depth / max(float(np.median(X[ok, 2])), 1e-9)
+                base = self._restart_baseline(frame, kf.frame)
+                if base is not None:
+                    # a restarted map: its baseline is the distance the kart covered at the
+                    # speed it had before the loss (the old map's depth would give the new
+                    # scene's depth, 3x off where a near hedge replaced a far view)
+                    s = base
+                self._restart_speed = None
                 T_rel[:3, 3] *= s
                 T = T_rel @ kf.T_cw
                 Tw = inv_T(kf.T_cw)
@@ -553,7 +585,9 @@ class MonocularVO:
                 return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "rotation", rel.n_inliers,
                                    ob.n_before, ob.n_after)
         else:
-            dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
+            dist = self._baseline_from_structure(ob, rel) if cfg.recover_scale_from_map else None
+            if dist is None:
+                dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
             T = make_T(rel.R, rel.t * dist) @ kf.T_cw
         self._remember(frame, T)
         new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), kf)
@@ -563,6 +597,24 @@ class MonocularVO:
                   rel.kind)
         return FrameRecord(new.id, np.eye(4), ts, "keyframe", rel.n_inliers, ob.n_before,
                            ob.n_after)
+
+    def _baseline_from_structure(self, ob: Observation, rel) -> float | None:
+        """Length of the keyframe-to-frame translation from the map: the essential-matrix
+        inliers that have a map point, triangulated with a unit baseline, against their map
+        depths in the keyframe (median ratio). Needs no timing, unlike the prediction.
+        ``None`` with fewer than 8 such points."""
+        kf, cfg = self.kf, self.cfg
+        pids = kf.pids[ob.kf_i]
+        use = np.flatnonzero(rel.inliers & self.map.valid(pids))
+        if len(use) < 8:
+            return None
+        X, ok = triangulate(np.eye(4), make_T(rel.R, rel.t), kf.xy[ob.kf_i[use]],
+                            ob.p_cur[use], self.K, cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
+        z_map = (self.map.xyz[pids[use]] @ kf.T_cw[2, :3] + kf.T_cw[2, 3])
+        good = ok & (z_map > 0) & (X[:, 2] > 0)
+        if good.sum() < 8:
+            return None
+        return float(np.median(z_map[good] / X[good, 2]))
 
     def _new_keyframe(self, frame: int, T: np.ndarray, ob: Observation, image: np.ndarray,
                       sel: np.ndarray | None, prev: Keyframe | None) -> Keyframe | None:
