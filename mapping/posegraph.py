@@ -40,6 +40,10 @@ class PoseGraph:
     edge_info: np.ndarray    # (E, d, d) information, d = 6 (SE(3)) or 7 (Sim(3))
     edge_loop: np.ndarray    # (E,) True for loop edges (robust kernel), False for odometry
     sim3: bool = False
+    # optional position priors (a geo-tagged map's positions): vertex index, world xyz, sigma
+    prior_i: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    prior_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    prior_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -102,6 +106,15 @@ def validate(g: PoseGraph, path: str | None = None) -> None:
             k = int(np.flatnonzero(npd)[0])
             raise MapError(f"information matrix of edge {_edge_name(g, k)} is not positive "
                            f"definite (smallest eigenvalue {eig_min[k]:.3g})", path)
+    k = len(g.prior_i)
+    if g.prior_xyz.shape != (k, 3) or g.prior_sigma.shape != (k,):
+        raise MapError(f"position priors disagree: {k} vertices, xyz {g.prior_xyz.shape}, "
+                       f"sigma {g.prior_sigma.shape}", path)
+    if k and (g.prior_i.min() < 0 or g.prior_i.max() >= n):
+        raise MapError("a position prior refers to a vertex that does not exist", path)
+    if k and not (np.isfinite(g.prior_xyz).all() and np.isfinite(g.prior_sigma).all()
+                  and (g.prior_sigma > 0).all()):
+        raise MapError("position priors must be finite with positive sigmas", path)
     ncomp, labels = _components(n, g.edge_i, g.edge_j)
     if ncomp > 1:
         sizes = np.bincount(labels)
@@ -268,6 +281,7 @@ def _between(i: int, j: int, T: np.ndarray, s: float, noise, sim3: bool, checked
 
 
 def _prior(i: int, T: np.ndarray, s: float, sim3: bool, sigma: float = 1e-6):
+    """A prior holding vertex ``i`` at (T, s) with isotropic ``sigma``."""
     gtsam = _gtsam()
     noise = gtsam.noiseModel.Isotropic.Sigma(_sim3_dim(sim3), sigma)
     if sim3:
@@ -292,7 +306,10 @@ def build_factor_graph(g: PoseGraph, robust: str, k: float, keep: np.ndarray | N
     Gaussian; GNC reweights them itself)."""
     gtsam = _gtsam()
     graph = gtsam.NonlinearFactorGraph()
-    graph.add(_prior(0, g.poses[0], float(g.scales[0]), g.sim3))
+    # gauge: vertex 0 fixed; with three or more position priors they fix it instead (the prior
+    # on vertex 0 is then loose, kept only so the first factor is always this one)
+    sigma0 = 1e3 if len(g.prior_i) >= 3 else 1e-6
+    graph.add(_prior(0, g.poses[0], float(g.scales[0]), g.sim3, sigma0))
     meas = orthonormalised(g.edge_T)
     plain: dict = {}
     robustified: dict = {}
@@ -307,7 +324,38 @@ def build_factor_graph(g: PoseGraph, robust: str, k: float, keep: np.ndarray | N
             noise = robustified[key]
         graph.add(_between(int(g.edge_i[e]), int(g.edge_j[e]), meas[e], float(g.edge_s[e]),
                            noise, g.sim3, checked=True))
+    for v, xyz, sig in zip(g.prior_i, g.prior_xyz, g.prior_sigma, strict=True):
+        graph.add(position_prior(int(v), xyz, float(sig), g.sim3))
     return graph
+
+
+def position_prior(key: int, xyz: np.ndarray, sigma: float, sim3: bool):
+    """A prior on a vertex's world position: GTSAM's GPSFactor for Pose3; for Similarity3 (no
+    such factor in GTSAM) a CustomFactor on ``s * t`` with a numerical Jacobian (7 retractions:
+    priors are few, so their cost does not matter)."""
+    gtsam = _gtsam()
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, sigma)
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if not sim3:
+        return gtsam.GPSFactor(key, xyz, noise)
+
+    def position(X) -> np.ndarray:
+        return np.asarray(X.translation()) * X.scale()
+
+    def error(this, values, H):
+        X = values.atSimilarity3(this.keys()[0])
+        e = position(X) - xyz
+        if H is not None:
+            eps = 1e-6
+            J = np.zeros((3, 7))
+            for d in range(7):
+                step = np.zeros(7)
+                step[d] = eps
+                J[:, d] = (position(X.retract(step)) - position(X.retract(-step))) / (2 * eps)
+            H[0] = J
+        return e
+
+    return gtsam.CustomFactor(noise, [key], error)
 
 
 # ---------------------------------------------------------------------------------------------

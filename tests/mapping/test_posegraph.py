@@ -201,3 +201,31 @@ def test_validation_messages():
         optimise(PoseGraph(**_tiny()), method="dogleg")
     with pytest.raises(MapError):
         MapConfig(robust="tukey")
+
+
+@pytest.mark.parametrize("sim3", [True, False])
+def test_position_priors_pin_the_graph_to_the_map(sim3):
+    """Position priors (a geo-tagged map's positions) on 4 of 80 vertices, no loop: the drifted
+    ring is pulled onto the map in absolute terms (no alignment)."""
+    import dataclasses
+
+    truth, drifted, g3, g6 = _drift_graphs(1.003)
+    g = g3 if sim3 else g6
+    idx = np.array([0, 20, 40, 60])
+    g = dataclasses.replace(g, edge_i=g.edge_i[~g.edge_loop], edge_j=g.edge_j[~g.edge_loop],
+                            edge_T=g.edge_T[~g.edge_loop], edge_s=g.edge_s[~g.edge_loop],
+                            edge_info=g.edge_info[~g.edge_loop],
+                            edge_loop=g.edge_loop[~g.edge_loop], prior_i=idx,
+                            prior_xyz=truth[idx, :3, 3], prior_sigma=np.full(4, 0.05))
+    a0 = ate(truth, drifted, "none").rmse
+    res = optimise(g)
+    a1 = ate(truth, res.poses, "none").rmse
+    off = np.abs(res.poses[idx, :3, 3] - truth[idx, :3, 3]).max()
+    # measured (deterministic): ATE 1.707 m -> Sim(3) graph 0.213 m with the priors met to
+    # 0.019 m; SE(3) graph 1.07 m (it cannot shrink the drifted steps)
+    if sim3:
+        assert a1 < 0.2 * a0 and off < 0.05, (a0, a1, off)
+    else:
+        assert 0.4 * a0 < a1 < 0.8 * a0, (a0, a1)
+    with pytest.raises(MapError, match="position prior refers"):
+        dataclasses.replace(g, prior_i=np.array([0, 20, 40, 99]))

@@ -1,0 +1,69 @@
+"""`kartvo odometry --loop-closure / --offline / --save-graph` end to end on kitti06 frames 0-50
+(real images), and the extension's bad-input errors (one line, exit code 2, before the VO runs).
+
+kitti06 --offline, Sim(3) ATE over start offsets (``--frames S:51``, measured on this machine):
+VO alone -> offline for S = 0, 1, 2, 3, 5: 0.025 -> 0.023, 0.022 -> 0.022, 0.022 -> 0.021,
+0.020 -> 0.020, 0.019 -> 0.018 m (the BA gains 2-7 %; no loops in 51 frames). The issue's COLMAP
+reference on these frames is 0.024 m.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapping.g2o import read_g2o
+from tests.conftest import dataset
+from vo.cli import main as kartvo
+from vo.trajectory import Trajectory
+
+KARTVO = Path(sys.executable).with_name("kartvo")
+
+
+@pytest.mark.slow
+def test_kitti06_offline(tmp_path: Path, capsys):
+    src = dataset("kitti06_vo")
+    rc = kartvo(["odometry", str(src), "--offline", "-o", str(tmp_path / "t.txt"),
+                 "--save-graph", str(tmp_path / "g"), "--loop-plot", str(tmp_path / "lp.png"),
+                 "-q"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    line = next(ln for ln in out.splitlines() if "without loop closure and bundle" in ln)
+    before = float(line.split("adjustment ")[1].split(" m")[0])
+    after = float(line.split(", with ")[1].split(" m")[0])
+    # measured frames 0-50: 0.0249 -> 0.0232 m; over start offsets 0.018-0.023 m (docstring)
+    assert after <= 0.024 and after < before, line
+    tr = Trajectory.load(tmp_path / "t.txt")
+    assert len(tr) == 51
+    g = read_g2o(tmp_path / "g" / "graph_optimised.g2o")
+    assert g.sim3 and len(g.ids) >= 20 and g.n_loops == 0     # 51 frames: no revisit
+    assert (tmp_path / "lp.png").stat().st_size > 10_000
+    rc = kartvo(["optimise", str(tmp_path / "g" / "graph_initial.g2o"), "-o",
+                 str(tmp_path / "o.txt"), "--format", "kitti", "-q"])
+    assert rc == 0 and len(Trajectory.from_kitti(tmp_path / "o.txt")) == len(g.ids)
+    np.testing.assert_allclose(Trajectory.from_kitti(tmp_path / "o.txt").positions,
+                               g.poses[:, :3, 3], atol=1e-6)   # no loops: nothing moves
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--save-graph", "G"], "need --loop-closure or --offline"),
+    (["--loop-closure", "--matcher", "klt"], "needs descriptors"),
+    (["--loop-closure", "--save-graph", "FILE"], "needs a folder"),
+    (["--offline", "--loop-plot", "nodir/x.png"], "does not exist"),
+])
+def test_bad_options_one_line_before_the_run(tmp_path: Path, extra, message):
+    (tmp_path / "FILE").write_text("x")
+    args = [a.replace("FILE", str(tmp_path / "FILE")).replace("nodir", str(tmp_path / "no"))
+            .replace("G", str(tmp_path / "G")) if a in ("FILE", "G", "nodir/x.png") else a
+            for a in extra]
+    r = subprocess.run([str(KARTVO), "odometry", str(dataset("kitti06_vo")), "-o",
+                        str(tmp_path / "t.txt"), "--max-frames", "5", *args],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "t.txt").exists()
