@@ -14,6 +14,7 @@ over a nearer one that does not (continuity over time), and both are checked to 
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -23,6 +24,8 @@ import numpy as np
 from lanefollow.config import LaneConfig
 from lanefollow.lines import Segment
 from lanefollow.preprocess import Prepared
+
+log = logging.getLogger("lanefollow")
 
 MIN_ROWS = 0.15         # a band spans at least this share of the ROI's rows (or of its width)
 MIN_ELONGATION = 5.0    # ... and is this many times longer than its median width (a tape that
@@ -219,8 +222,15 @@ WIDE_MAX_WIDTH = 320    # images at most this wide: a small wide-angle RC camera
 CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green", "white_yellow")
 POLARITY = {"dark": "dark on light"}
 RECHECK = 50            # frames between re-checks of the channel choice ...
-FIRST = 5               # ... after scoring each of the first frames
+FIRST = 5               # ... after scoring each frame until this many showed any marking (the
+#                         operator frames at a tub's start, a black frame, do not count)
 FORGET = 0.7            # weight of the accumulated scores at each new scoring
+HOUGH_PREF = 1.1        # the Hough search replaces traced bands above this confidence ratio
+#                         (measured, white channel, frames 60-200: granite tubs trace/hough
+#                         0.66/0.60, 0.57/0.41, 0.45/0.32; the SigsFig labelled frames 0.62/0.78).
+#                         NOT independent: chosen after measuring the drives it decides (1.0:
+#                         SigsFig sign agreement 0.995, granite tub 35 0.571; 1.1: 0.980,
+#                         0.747; 1.2: 0.965, 0.745)
 SWITCH = 1.5            # another channel must score this many times the current one
 
 
@@ -282,6 +292,7 @@ class AdaptiveDetector:
         self._conf: dict[str, float] = {}
         self._hough: object | None = None
         self.method = "trace"
+        self.n_chan = self.n_meth = self.n_prof = 0
         self.last: tuple[Band | None, Band | None] = (None, None)
 
     # -- wide profile: traced bands ---------------------------------------------------------
@@ -321,6 +332,8 @@ class AdaptiveDetector:
 
     def _choose(self, image: np.ndarray) -> None:
         new = self._score(image)
+        if any(v > 0 for d in new.values() for v in d.values()):
+            self.n_chan += 1
         for side in ("left", "right"):
             # scores accumulate with forgetting: one odd frame does not decide the run
             acc = self.side_scores[side]
@@ -328,13 +341,14 @@ class AdaptiveDetector:
                 acc[k] = FORGET * acc.get(k, 0.0) + v
             best = max(acc, key=lambda k: acc[k])
             cur = self.channels[side]
-            if self.frames <= FIRST:
-                # white (the common marking) unless another channel clearly wins
-                self.channels[side] = best if acc[best] > SWITCH * acc.get("white", 0.0) \
-                    else "white"
-            elif best != cur and acc[best] > SWITCH * acc.get(cur, 0.0):
-                self.channels[side] = best
-                self.switches += 1
+            # white (the common marking) unless another channel clearly wins
+            pick = best if acc[best] > SWITCH * acc.get("white", 0.0) else "white"
+            if pick != cur:
+                self.channels[side] = pick
+                if self.n_chan > FIRST:
+                    self.switches += 1
+                    log.info("adaptive default: %s channel %s -> %s at frame %d", side, cur,
+                             pick, self.frames)
         self.scores = {k: self.side_scores["left"].get(k, 0.0)
                        + self.side_scores["right"].get(k, 0.0) for k in CHANNELS}
 
@@ -348,7 +362,7 @@ class AdaptiveDetector:
         h, w = image.shape[:2]
         if self.cfg is None or (w, h) != (self.cfg.width, self.cfg.height):
             cfg, profile = resolve_config(self.cfg_in, w, h)
-            keep = self._trial and profile != "wide" and self.frames >= FIRST
+            keep = self._trial and profile != "wide" and self.n_prof >= FIRST
             if keep:
                 # another frame size in the same run (a labels file mixing cameras): the
                 # profile chosen stays, at the new size
@@ -363,6 +377,7 @@ class AdaptiveDetector:
                 self._trial = {}
                 self._hough = None
                 self._conf = {}
+                self.n_chan = self.n_meth = self.n_prof = 0
             if self.profile != "wide" and not keep:
                 from lanefollow.config import load_config
 
@@ -377,16 +392,19 @@ class AdaptiveDetector:
             # ever finds the more confident boundaries over the first frames (measured: kart
             # 0.69-0.99 vs road 0.19-0.44 on rendered kart laps, 0.39 vs 0.79 on the Udacity
             # highway frames)
-            if self.frames <= FIRST:
+            if self.n_prof < FIRST:
                 out = {k: d.detect(image, prior) for k, d in self._dets.items()}  # type: ignore
                 for k, b in out.items():
                     self._conf[k] += b.confidence
+                self.n_prof += any(b.count for b in out.values())
+                if self.n_prof == FIRST:
+                    log.info("%s", self.adaptation().line())
                 best = max(self._conf, key=lambda k: (self._conf[k], k == "kart"))
                 self.profile = best
                 self.cfg = self._trial[best][1]
                 return out[best]
             return self._dets[self.profile].detect(image, prior)  # type: ignore[arg-type]
-        if self.frames <= FIRST or self.frames % RECHECK == 0:
+        if self.n_chan < FIRST or self.frames % RECHECK == 0:
             self._choose(image)
         # two ways to find the boundaries on a small wide-angle camera: traced bands (tight
         # bends, tape on glossy floors) or the Hough search of the kart pipeline on the chosen
@@ -396,12 +414,28 @@ class AdaptiveDetector:
         best_ch = best_ch if best_ch in self.channels.values() else self.channels["left"]
         if self._hough is None or self._hough.cfg.channel != best_ch:
             self._hough = LaneDetector(_replace(self.cfg, auto=False, channel=best_ch))
-        if self.frames <= FIRST:
+        first = self.n_meth < FIRST
+        if first or self.frames % RECHECK == 0:
+            # re-checked like the channel: what the first frames showed (the operator at the
+            # laptop before a tub's drive) is forgotten as the drive goes on
             traced = self._traced(image, prior, h)
             houghed = self._hough.detect(image, prior)  # type: ignore[arg-type]
-            self._conf["trace"] = self._conf.get("trace", 0.0) + traced.confidence
-            self._conf["hough"] = self._conf.get("hough", 0.0) + houghed.confidence
-            self.method = "hough" if self._conf["hough"] > self._conf["trace"] else "trace"
+            keep = 1.0 if first else FORGET
+            for k, b in (("trace", traced), ("hough", houghed)):
+                self._conf[k] = keep * self._conf.get(k, 0.0) + b.confidence  # type: ignore
+            self.n_meth += bool(traced.count or houghed.count)  # type: ignore[attr-defined]
+            # traced bands (made for these cameras) unless the Hough search is clearly more
+            # confident
+            pick = "hough" if self._conf["hough"] > HOUGH_PREF * self._conf["trace"] else "trace"
+            if first:
+                self.method = pick
+                if self.n_meth == FIRST:
+                    log.info("%s", self.adaptation().line())
+            elif pick != self.method:
+                log.info("adaptive default: boundaries by %s -> %s at frame %d", self.method,
+                         pick, self.frames)
+                self.method = pick
+                self.switches += 1
             return traced if self.method == "trace" else houghed
         if self.method == "hough":
             return self._hough.detect(image, prior)  # type: ignore[arg-type]

@@ -249,3 +249,25 @@ def ego_segments_from_instances(mask: np.ndarray, tol_px: float = 1.0, min_rows:
         if found[side] is None or dist < found[side][0]:  # type: ignore[index]
             found[side] = (dist, seg)
     return {s: (None if f is None else f[1]) for s, f in found.items()}
+
+
+def drive_start(manual: np.ndarray) -> int:
+    """Index of the first frame with a non-zero logged steer: the operator's first steer
+    command. Frames before it (a Donkeycar tub's start shows the operator at the laptop) are
+    no driving; 0 when the log never steers."""
+    nz = np.flatnonzero(np.nan_to_num(np.asarray(manual, dtype=np.float64)) != 0)
+    return int(nz[0]) if nz.size else 0
+
+
+def sign_agreement(derived: np.ndarray, manual: np.ndarray, steered: np.ndarray,
+                   clear: float = 0.5, start: int = 0) -> tuple[float, int]:
+    """(share of frames from ``start`` with ``|manual| >= clear`` whose derived steer has the
+    manual's sign, their count). A frame without a steer (``steered`` False: the follower
+    stopped, or the value is not finite) counts as a miss."""
+    d = np.asarray(derived, dtype=np.float64)
+    m = np.asarray(manual, dtype=np.float64)
+    sel = np.abs(np.nan_to_num(m)) >= clear
+    sel[:start] = False
+    ok = np.asarray(steered, bool) & np.isfinite(d) & (np.sign(np.nan_to_num(d)) == np.sign(m))
+    n = int(sel.sum())
+    return (float(ok[sel].mean()) if n else math.nan), n

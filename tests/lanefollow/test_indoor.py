@@ -53,10 +53,10 @@ def test_reflections_are_compact_bright_blobs_on_the_floor():
 def test_adaptive_default_on_unseen_indoor_scenes():
     """The adaptive default (no preset named) on the seven styles (white tape on granite, blue,
     green, red, yellow and dark tape on a light floor, a printed road mat), seed 100, 12 views
-    each. Measured (deterministic renders and detector): F1 0.783, precision 0.947 (2 FP),
-    MAPD 0.52 px; seeds 100 and 101 over 16 views: F1 0.833, P 0.994, MAPD 0.62 px. The
+    each. Measured (deterministic renders and detector): F1 0.800, precision 0.983 (1 FP),
+    MAPD 0.50 px; seeds 100 and 101 over 16 views: F1 0.827, P 1.0, MAPD 0.59 px. The
     issue's target F1 >= 0.95 is NOT met: far and border pieces of tape are missed (recall
-    0.67-0.72), and one road-mat scene picks the wrong channel for the yellow centre line."""
+    0.67-0.71), and one road-mat scene picks the wrong channel for the yellow centre line."""
     labels, dets = [], {}
     for style in STYLES:
         sc = IndoorScene(style, seed=100)
@@ -72,6 +72,6 @@ def test_adaptive_default_on_unseen_indoor_scenes():
             dets[key] = det.detect(sc.render(x, y, yaw, frame_seed=i)).to_json()
     r = evaluate(labels, dets)
     print(r.table())
-    assert r.images.precision >= 0.93
-    assert r.images.f1 >= 0.75
-    assert r.mapd_mean() <= 0.65
+    assert r.images.precision >= 0.95
+    assert r.images.f1 >= 0.77
+    assert r.mapd_mean() <= 0.6
