@@ -11,8 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from mapping import MapError
 from mapping.config import MapConfig
+from mapping.incremental import IncrementalPoseGraph
 from mapping.posegraph import (
-    IncrementalPoseGraph,
     PoseGraph,
     chain_graph,
     from_gtsam_value,
