@@ -64,7 +64,11 @@ def bench_encoding(descs: list[np.ndarray]) -> np.ndarray:
         voc = Vocabulary(kmeans(np.concatenate(descs)[::4], 64, seed=0))
         t_assign = timed(lambda: [voc.assign(d) for d in descs], 3) / len(descs)
         t_vlad = timed(lambda: [vlad(d, voc) for d in descs], 3) / len(descs)
-        V = np.array([vlad(d, voc) for d in descs])
+        # 300 VLADs of descriptor sets drawn from the pooled frames: enough to learn 256 dims
+        pool = np.concatenate(descs)
+        rng = np.random.default_rng(0)
+        V = np.array([vlad(pool[rng.choice(len(pool), 1000, replace=False)], voc)
+                      for _ in range(300)])
         p = fit_pca(V, 256)
         t_pca = timed(lambda: p.transform(V), 5) / len(descs)
     print("\n1. VLAD encoding (64 words, 1000 RootSIFT per image, one BLAS thread)")

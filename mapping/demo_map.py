@@ -28,27 +28,38 @@ def stage(ctx: Any) -> Any:
     from vo.demo import DemoSection
     from vo.evaluate import ate
     from vo.features import FeatureExtractor
+    from vo.fileio import atomic_write_text
     from vo.sources import open_source
     from vo.trajectory import Trajectory
 
     rec, out = Path(ctx.recording), Path(ctx.out)
     out.mkdir(parents=True, exist_ok=True)
     split = lap_split(rec)
+    tags = rec / "groundtruth" / "geotags.csv"
+    map_frames, q_start, vo_frames = slice(0, split), split, f"{split}:"
+    if ctx.quick:
+        # the quick recording is 40 frames of one lap: the map takes the even frames (rows
+        # not in the geotag file are not in the map), the VO and the queries run over all
+        # frames and only the odd ones are scored. A smoke test, not a figure.
+        lines = tags.read_text(encoding="utf-8").splitlines()
+        tags = out / "geotags_even_frames.csv"
+        atomic_write_text(tags, "\n".join(lines[:1] + lines[1::2]) + "\n")
+        map_frames, q_start, vo_frames = None, 0, None
     t0 = time.perf_counter()
     mapdir = out / "geomap_lap1"
     cfg = RetrievalConfig()
-    build_map(rec, rec / "groundtruth" / "geotags.csv", mapdir, cfg, frames=slice(0, split),
-              workers=2, overwrite=True)
+    build_map(rec, tags, mapdir, cfg, frames=map_frames, workers=2, overwrite=True,
+              processes=False)   # threads: works from any host process
     t_build = time.perf_counter() - t0
     gm = load_map(mapdir)
     # retrieval of every 4th lap-2 frame against the ground truth (2 m radius)
-    src = open_source(rec, cam="centre", frames=slice(split, None))
+    src = open_source(rec, cam="centre", frames=slice(q_start, None))
     loc = MapLocaliser(gm, src.camera)
     fx = FeatureExtractor(cfg.features, n_features=cfg.n_features)
     gt = src.groundtruth
     ranked, qpos = [], []
     for k, fr in enumerate(src):
-        if k % 4:
+        if (k % 2 == 0) if ctx.quick else (k % 4):
             continue
         f = fx.extract(fr.image)
         r = loc.query(src.camera.undistort_points(f.xy), f.descriptors, k=5)
@@ -57,8 +68,8 @@ def stage(ctx: Any) -> Any:
     rec_k = recall_at(position_hits(np.array(qpos), gm.position, 2.0), ranked, (1, 5))
     # metric VO of lap 2
     traj_path = out / "vo_lap2_metric.txt"
-    odometry([str(rec), "--camera", "centre", "--frames", f"{split}:", "--map", str(mapdir),
-              "-o", str(traj_path), "-q", "--overwrite"])
+    odometry([str(rec), "--camera", "centre", *(["--frames", vo_frames] if vo_frames else []),
+              "--map", str(mapdir), "-o", str(traj_path), "-q", "--overwrite"])
     est = Trajectory.load(traj_path)
     e = ate(gt, est, "se3")
     path = gt.path_length()
@@ -68,7 +79,9 @@ def stage(ctx: Any) -> Any:
                "verified keyframes": scale["verified"],
                "metric VO ATE SE(3) m": round(e.rmse, 3),
                "ATE % of lap": round(100 * e.rmse / max(path, 1e-9), 2)}
-    md = (f"Map: frames 0-{split - 1} (lap 1) of the demo recording, {len(gm)} geotagged "
+    md = ("**Quick mode (smoke test)**: map = even frames, queries = odd frames of one short "
+          "lap; the figures below are not the lap-1/lap-2 protocol. " if ctx.quick else "")
+    md += (f"Map: frames 0-{split - 1} (lap 1) of the demo recording, {len(gm)} geotagged "
           f"frames, {gm.encoder.vocabs[0].size}-word RootSIFT VLAD, PCA {gm.encoder.dim}. "
           f"Queries: every 4th frame of lap 2 ({len(ranked)}), top-{cfg.verify_top} verified by "
           f"essential-matrix inliers; a hit is a map frame within 2 m. Metric VO: "

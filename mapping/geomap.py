@@ -173,6 +173,11 @@ class _Cluster:
         except (OSError, TimeoutError) as e:
             raise MapError(f"cannot reach the Dask scheduler {scheduler or '(local)'}: {e}"
                            ) from e
+        except RuntimeError as e:   # e.g. "Nanny failed to start" in a script without the
+            raise MapError(        # `if __name__ == "__main__":` guard spawned workers need
+                f"cannot start local Dask workers ({e}); a script that builds maps with "
+                "worker processes needs an `if __name__ == \"__main__\":` guard, or use "
+                "processes=False") from e
         self.n_workers = max(1, len(self.client.scheduler_info().get("workers", {})))
 
     def close(self) -> None:

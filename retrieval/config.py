@@ -32,11 +32,14 @@ class RetrievalConfig:
     # geometric verification of the top candidates: ratio 0.7 (thesis / Lowe), at least 20
     # essential-matrix inliers (the VO's 30 relaxed: map and query views differ more)
     verify_top: int = 10
-    # order of the verified candidates: "inliers" (most essential-matrix inliers first) or
+    # order of the verified candidates: "inliers" (most essential-matrix inliers first),
     # "view" (smallest relative rotation of the viewing direction first, from the verified
-    # relative pose): on TUM fr1/rpy, top-20 re-ranked, recall@1 0.81 by inliers, 0.95 by view
-    # (tests/retrieval/test_tum_recall.py)
-    rerank: str = "inliers"
+    # relative pose): on TUM fr1/rpy, top-20 re-ranked, recall@1 0.77-0.81 by inliers,
+    # 0.95-0.97 by view (tests/retrieval/test_tum_recall.py); "position" (inliers, then the
+    # verified frames nearest to the query's position from their intersected rays): rendered
+    # circuit lap 2, recall@1 within 2 m 0.894 by inliers -> see tests/mapping/
+    # test_geomap_rendered.py
+    rerank: str = "position"
     ratio: float = 0.7
     min_inliers: int = 20
     ransac_px: float = 1.5
@@ -60,8 +63,9 @@ class RetrievalConfig:
                                  f"{self.index!r}")
         if not 0.5 <= self.ratio <= 0.95:
             raise RetrievalError(f"ratio must be in 0.5..0.95, got {self.ratio}")
-        if self.rerank not in ("inliers", "view"):
-            raise RetrievalError(f"rerank must be inliers or view, got {self.rerank!r}")
+        if self.rerank not in ("inliers", "view", "position"):
+            raise RetrievalError(f"rerank must be inliers, view or position, got "
+                                 f"{self.rerank!r}")
         if self.verify_top < 0:
             raise RetrievalError(f"verify_top must be >= 0, got {self.verify_top}")
         if self.n_features < 50:

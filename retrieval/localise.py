@@ -3,6 +3,7 @@ count, and the query's position in the map's frame from the verified candidates.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,6 +15,8 @@ from retrieval.mapfile import GeoMap
 from retrieval.threads import single_blas
 from retrieval.verify import Verification, verify_pair
 from vo.camera import PinholeCamera
+
+QUERY_FIELDS = ("verify_top", "rerank", "ratio", "min_inliers", "ransac_px")
 
 
 @dataclass(frozen=True)
@@ -50,7 +53,10 @@ class MapLocaliser:
             raise RetrievalError(f"query images are {camera.width}x{camera.height}, the map's "
                                  f"{gm.camera.width}x{gm.camera.height}")
         self.gm = gm
-        self.cfg = cfg or gm.config
+        # query-time settings (verification, re-ranking) are this kartvo's defaults unless
+        # given; the map keeps only what its vectors depend on
+        self.cfg = cfg or dataclasses.replace(gm.config, **{
+            f: getattr(RetrievalConfig(), f) for f in QUERY_FIELDS})
         self.camera = camera.undistorted()
         self.index: VectorIndex = gm.index(index)
 
@@ -80,9 +86,21 @@ class MapLocaliser:
         order = sorted(range(len(cands)), key=key)
         cands = [cands[i] for i in order]
         verified = [c for c in cands if c.verification.ok]
-        return QueryResult(tuple(cands[:max(k, 1)]), self.position(verified), len(verified))
+        pos, from_rays = self._position(verified)
+        if cfg.rerank == "position" and from_rays:
+            # the rays' intersection is accurate to centimetres (UTrack lap 2: median 0.05 m)
+            # where the inlier count favours frames a few metres behind the query that see the
+            # same scene: the verified frames nearest to it come first
+            d = np.linalg.norm(self.gm.position[[c.map_row for c in verified]] - pos, axis=1)
+            verified = [verified[i] for i in np.argsort(d, kind="stable")]
+            cands = verified + [c for c in cands if not c.verification.ok]
+        return QueryResult(tuple(cands[:max(k, 1)]), pos, len(verified))
 
     def position(self, verified: list[Candidate], top: int = 5) -> np.ndarray | None:
+        return self._position(verified, top)[0]
+
+    def _position(self, verified: list[Candidate], top: int = 5
+                  ) -> tuple[np.ndarray | None, bool]:
         """The query camera's centre in the map's frame from the best verified map frames.
 
         Where the map frames' orientations are known and at least two of them give a
@@ -92,7 +110,7 @@ class MapLocaliser:
         lies in front of every ray and within 5 m of the best map frame. Otherwise: the best
         verified map frame's position."""
         if not verified:
-            return None
+            return None, False
         best = verified[:top]
         p0 = self.gm.position[best[0].map_row]
         A, b, rays = np.zeros((3, 3)), np.zeros(3), []
@@ -114,5 +132,5 @@ class MapLocaliser:
                 x = np.linalg.solve(A, b)
                 if all(float((x - c0) @ d) > 0 for c0, d in rays) and \
                         np.linalg.norm(x - p0) <= 5.0:
-                    return x
-        return p0.copy()
+                    return x, True
+        return p0.copy(), False

@@ -114,13 +114,25 @@ class MapScaleExtension:
         # with a camera height the VO is metric already: the map then fixes only the pose
         # (SE(3) windows, scale 1) and the free-scale fit is reported as a cross-check
         fixed = 1.0 if getattr(run.config, "camera_height", None) is not None else None
-        track = windowed_similarity(rows_a, poses[rows_a, :3, 3], np.asarray(pos),
-                                    np.sqrt(np.asarray(w, dtype=np.float64)), len(poses),
-                                    window=args.map_window, fixed_scale=fixed)
-        metric = apply_track(poses, track)
-        tr = Trajectory(run.trajectory.timestamps, metric)
         out = Path(args.out)
         js = out.with_suffix(".scale.json")
+        try:
+            track = windowed_similarity(rows_a, poses[rows_a, :3, 3],
+                                        np.asarray(pos).reshape(-1, 3),
+                                        np.sqrt(np.asarray(w, dtype=np.float64)), len(poses),
+                                        window=args.map_window, fixed_scale=fixed)
+        except RetrievalError as e:
+            # the VO's own trajectory is still written; say why it is not metric
+            atomic_write_json(js, {"format": "kartvo-map-scale/1", "map": str(args.map),
+                                   "keyframes_queried": n_q, "verified": len(rows),
+                                   "window": args.map_window, "error": e.message,
+                                   "windows": [], "retrievals": kept})
+            return replace_trajectory(run, run.trajectory, f"map {args.map}: {len(rows)} of "
+                                      f"{n_q} keyframes verified; NO metric scale: {e.message}"
+                                      "; the trajectory written is the VO's own",
+                                      **{"retrievals": str(js)})
+        metric = apply_track(poses, track)
+        tr = Trajectory(run.trajectory.timestamps, metric)
         ts = run.trajectory.timestamps
         series = [{"row": int(r), "frame": int(run.frame_ids[r]) if r < len(run.frame_ids)
                    else int(r), "timestamp": float(ts[r]), "scale": f.s,

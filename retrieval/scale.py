@@ -115,8 +115,8 @@ class ScaleTrack:
 
 def windowed_similarity(traj_rows: np.ndarray, vo_centres: np.ndarray, map_pos: np.ndarray,
                         weights: np.ndarray, n_rows: int, window: int = 40,
-                        fixed_scale: float | None = None, min_spread: float = 0.0
-                        ) -> ScaleTrack:
+                        fixed_scale: float | None = None, min_spread: float = 0.0,
+                        min_map_spread: float = 0.5) -> ScaleTrack:
     """Fit a similarity in each window of ``window`` consecutive retrievals (centred on each
     retrieval) and give every trajectory row the fit of its nearest retrieval.
 
@@ -135,13 +135,22 @@ def windowed_similarity(traj_rows: np.ndarray, vo_centres: np.ndarray, map_pos: 
         a = max(0, min(c - half, m - 2 * half))
         b = min(m, a + 2 * half + 1)
         src, dst = vo_centres[a:b], map_pos[a:b]
-        spread = float(np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[-1])) if b - a >= 3 else 0.0
-        if b - a < 3 or spread <= min_spread:
+        if b - a < 3:
             continue
-        fits.append(robust_similarity(src, dst, weights[a:b], fixed_scale))
+        spread = float(np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[-1]))
+        dspread = float(np.sqrt(np.linalg.eigvalsh(np.cov(dst.T))[-1]))
+        # a window whose retrieved positions do not move (the run is off the map's route, or
+        # every query found the same map frame) fixes no scale
+        if spread <= min_spread or dspread < min_map_spread:
+            continue
+        f = robust_similarity(src, dst, weights[a:b], fixed_scale)
+        if not (np.isfinite(f.s) and f.s > 0):
+            continue
+        fits.append(f)
         centres.append(rows[c])
     if not fits:
-        raise RetrievalError("no window of retrievals spans enough motion to fix the scale")
+        raise RetrievalError("no window of verified retrievals spans enough motion in the map "
+                             f"(>= {min_map_spread} m) to fix the scale")
     centres = np.asarray(centres)
     all_rows = np.arange(n_rows)
     j = np.clip(np.searchsorted(centres, all_rows), 1, max(len(centres) - 1, 1))

@@ -100,3 +100,31 @@ def test_index_k_capped_and_dimension_checked() -> None:
     assert i.shape == (1, 3) and i[0, 0] == 0 and d[0, 0] == pytest.approx(0, abs=1e-6)
     with pytest.raises(RetrievalError):
         VectorIndex(X).query(np.zeros(4), 1)
+
+
+def test_windowed_scale_recovers_a_similarity_despite_a_wrong_retrieval() -> None:
+    from retrieval.scale import apply_track, windowed_similarity
+
+    rng = np.random.default_rng(6)
+    t = np.linspace(0, 2 * np.pi, 120)
+    vo = np.column_stack((np.cos(t), np.sin(t), 0.01 * np.sin(5 * t)))      # VO units
+    a = 0.4
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    truth = 12.0 * vo @ R.T + np.array([3.0, -2.0, 0.1])                      # metres
+    rows = np.arange(0, 120, 3)
+    meas = truth[rows] + rng.normal(0, 0.05, (len(rows), 3))
+    meas[7] += [15.0, 0, 0]                                                 # a wrong retrieval
+    tr = windowed_similarity(rows, vo[rows], meas, np.ones(len(rows)), 120, window=20)
+    T = np.tile(np.eye(4), (120, 1, 1))
+    T[:, :3, 3] = vo
+    out = apply_track(T, tr)
+    assert np.abs(np.array([f.s for f in tr.fits]) - 12.0).max() < 0.12     # 1 %
+    assert np.linalg.norm(out[:, :3, 3] - truth, axis=1).max() < 0.15
+
+
+def test_scale_refused_when_the_map_positions_do_not_move() -> None:
+    from retrieval.scale import windowed_similarity
+
+    vo = np.column_stack((np.arange(10.0), np.zeros(10), np.zeros(10)))
+    with pytest.raises(RetrievalError, match="enough motion"):
+        windowed_similarity(np.arange(10), vo, np.ones((10, 3)), np.ones(10), 10)
