@@ -86,6 +86,15 @@ class LoopClosureExtension:
         tr = Trajectory(vo_tr.timestamps, poses)
         if len(run.trajectory) != len(tr):        # unreadable frames filled by the VO command
             tr, _ = tr.interpolate(run.trajectory.timestamps, max_gap=np.inf, max_dt=np.inf)
+        elif not np.allclose(run.trajectory.poses, vo_tr.poses):
+            # an earlier extension (--map: geo scale and frame) moved the VO's trajectory: keep
+            # its frame by a Sim(3) fit of the loop-closed trajectory onto it
+            from vo.evaluate import apply_similarity, umeyama
+
+            R, t, s = umeyama(tr.positions, run.trajectory.positions)
+            tr = Trajectory(tr.timestamps, apply_similarity(tr.poses, R, t, s))
+            lines.append(f"loop-closed trajectory fitted to the earlier extensions' frame "
+                         f"(Sim(3), scale {s:.4g})")
         gt = getattr(run.source, "groundtruth", None)
         if gt is not None:
             from vo.odometry_report import score
