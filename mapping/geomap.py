@@ -162,6 +162,10 @@ class _Cluster:
     def __init__(self, workers: int | None, scheduler: str | None, processes: bool = True):
         from dask.distributed import Client, LocalCluster
 
+        # distributed sets its loggers to INFO when imported: its start-up chatter is not ours
+        for name in ("distributed", "distributed.scheduler", "distributed.nanny",
+                     "distributed.core", "distributed.http.proxy", "distributed.worker"):
+            logging.getLogger(name).setLevel(max(logging.WARNING, log.getEffectiveLevel()))
         self.cluster = None
         try:
             if scheduler:

@@ -8,9 +8,20 @@ from pathlib import Path
 
 import pytest
 
+from tests.retrieval.test_mapfile import small_map
 from vo.cli import main as kartvo
 
-from .test_geomap import SMALL, built, rec  # noqa: F401 - module fixtures
+from .test_geomap import SMALL, rec  # noqa: F401 - module fixture
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> Path:
+    """A small map (100x80 images) written by the map format itself, no build needed."""
+    from retrieval.mapfile import save_map
+
+    d = tmp_path_factory.mktemp("badmap") / "m"
+    save_map(d, small_map())
+    return d
 
 
 def _one_line_error(capsys, msg: str) -> None:
@@ -86,7 +97,7 @@ def test_query_image_of_another_size(built: Path, tmp_path: Path, capsys) -> Non
 
     save_json(PinholeCamera(280.0, 280.0, 211.5, 119.5, 424, 240), folder / "intrinsics.json")
     assert kartvo(["map", "query", str(built), str(folder), "-o", str(tmp_path / "q.csv")]) == 2
-    _one_line_error(capsys, "424x240")
+    _one_line_error(capsys, "424x240")        # the map's images are 100x80
     assert not (tmp_path / "q.csv").exists()
 
 
