@@ -44,7 +44,7 @@ Run 'kartvo lane COMMAND --help' for a command's options."""
 
 def _config_args(p: argparse.ArgumentParser) -> None:
     # --preset, --config FILE.toml, --set [lane.]key=value: the project-wide scheme (vo.settings)
-    add_config_options(p, "lane", presets=True, default_preset="kart",
+    add_config_options(p, "lane", presets=True, default_preset="auto",
                        preset_names=preset_names())
 
 

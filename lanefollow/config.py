@@ -2,10 +2,12 @@
 
 Defaults describe the 1:8 kart of the seed study (Part 2): 848x480 images, centre camera 19 cm
 above the ground, lanes 120 cm wide (the UTrack athletics lanes). Presets in
-``lanefollow/presets/*.toml`` override them per camera/scene (``kart`` is the default, ``gokart``
+``lanefollow/presets/*.toml`` override them per camera/scene (``auto``, the default of every lane
+command, adapts to the recording: ``lanefollow.adaptive``; ``kart`` = these defaults, ``gokart``
 the 60 cm camera of the SDC go-kart, ``road`` a highway dash-cam, ``tape`` a small RC car on an
-orange-tape track). A preset file may group keys in ``[sections]``; the section names are for
-people only, every key must be a field of :class:`LaneConfig`.
+orange-tape track, ``wide`` the base of ``auto`` for small wide-angle cameras). A preset file
+may group keys in ``[sections]``; the section names are for people only, every key must be a
+field of :class:`LaneConfig`.
 """
 
 from __future__ import annotations
