@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mapping import MapError
-from mapping.posegraph import PoseGraph, validate
+from mapping.posegraph import PoseGraph
 from vo.fileio import atomic_write_text
 from vo.trajectory import quat_to_rot, rot_to_quat
 
@@ -182,13 +182,11 @@ def read_g2o(path: str | Path) -> PoseGraph:
                                "file does not define", path)
         ei[k], ej[k], eT[k], es[k], einfo[k] = row[a], row[b], T, s, info
         eloop[k] = abs(a - b) != 1 and (a, b) not in marked
-    g = object.__new__(PoseGraph)      # validate with the file's name in the message
-    for name, value in (("ids", ids), ("poses", poses), ("scales", scales), ("edge_i", ei),
-                        ("edge_j", ej), ("edge_T", eT), ("edge_s", es), ("edge_info", einfo),
-                        ("edge_loop", eloop), ("sim3", sim3)):
-        object.__setattr__(g, name, value)
-    validate(g, str(path))
-    return g
+    try:
+        return PoseGraph(ids=ids, poses=poses, scales=scales, edge_i=ei, edge_j=ej, edge_T=eT,
+                         edge_s=es, edge_info=einfo, edge_loop=eloop, sim3=sim3)
+    except MapError as e:                    # the same check, with the file's name
+        raise MapError(e.message, path) from None
 
 
 def _fmt(x: float) -> str:
