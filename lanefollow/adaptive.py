@@ -260,14 +260,28 @@ class Adaptation:
                 f"height, {self.switches} channel switches over {self.frames} frames")
 
 
+def user_overrides(cfg: LaneConfig) -> dict[str, object]:
+    """The settings of an ``auto`` config that differ from the preset ``auto`` itself (what the
+    user set with ``--set`` or ``--config``): they apply on top of whatever base is chosen. A
+    value equal to the LaneConfig default cannot be told from no setting (name a preset to get
+    exactly the settings you give)."""
+    from dataclasses import fields, replace
+
+    ref = replace(LaneConfig(), auto=True, check_size=False)
+    skip = {"auto", "check_size", "width", "height"}
+    return {f.name: getattr(cfg, f.name) for f in fields(cfg)
+            if f.name not in skip and getattr(cfg, f.name) != getattr(ref, f.name)}
+
+
 def resolve_config(cfg: LaneConfig, width: int, height: int) -> tuple[LaneConfig, str]:
-    """The base settings for an ``auto`` config and a frame size: (config, profile name)."""
+    """The base settings for an ``auto`` config and a frame size: (config, profile name); the
+    user's own settings stay on top."""
     from dataclasses import replace
 
     from lanefollow.config import load_config
 
     if width <= WIDE_MAX_WIDTH:
-        base = load_config("wide")
+        base = replace(load_config("wide"), **user_overrides(cfg))  # type: ignore[arg-type]
         return replace(base, auto=True, check_size=False, width=width, height=height), "wide"
     return replace(cfg, width=width, height=height), "kart"
 
@@ -381,7 +395,8 @@ class AdaptiveDetector:
             if self.profile != "wide" and not keep:
                 from lanefollow.config import load_config
 
-                road = _replace(load_config("road"), width=w, height=h, check_size=False)
+                road = _replace(load_config("road"), **user_overrides(self.cfg_in), width=w,
+                                height=h, check_size=False)
                 self._trial = {"kart": (_replace(self.cfg, auto=False), self.cfg),
                                "road": (road, road)}
                 self._dets = {k: LaneDetector(v[0]) for k, v in self._trial.items()}

@@ -114,3 +114,14 @@ def test_granite_labels_with_the_default():
     assert det.adaptive.adaptation().method == "trace"
     vals = r.mapd["left"] + r.mapd["right"]
     assert np.median(vals) <= 0.5
+
+
+def test_user_settings_stay_on_top_of_the_chosen_base():
+    """``--set`` on the default: the user's value survives the base the adaptive default picks
+    (the wide preset for a small camera), the other settings come from that base."""
+    cfg = load_config("auto", hold_frames=3, s_max_deg=20.0)
+    det = AdaptiveDetector(cfg)
+    det.detect(_floor())
+    assert det.cfg.hold_frames == 3 and det.cfg.s_max_deg == 20.0
+    assert det.cfg.steer_method == "vanishing"          # from the wide base
+    assert det.cfg.tophat == load_config("wide").tophat and det.cfg.specular
