@@ -79,15 +79,19 @@ def stage(ctx: Any) -> Any:
                "verified keyframes": scale["verified"],
                "metric VO ATE SE(3) m": round(e.rmse, 3),
                "ATE % of lap": round(100 * e.rmse / max(path, 1e-9), 2)}
-    md = ("**Quick mode (smoke test)**: map = even frames, queries = odd frames of one short "
-          "lap; the figures below are not the lap-1/lap-2 protocol. " if ctx.quick else "")
-    md += (f"Map: frames 0-{split - 1} (lap 1) of the demo recording, {len(gm)} geotagged "
-          f"frames, {gm.encoder.vocabs[0].size}-word RootSIFT VLAD, PCA {gm.encoder.dim}. "
-          f"Queries: every 4th frame of lap 2 ({len(ranked)}), top-{cfg.verify_top} verified by "
-          f"essential-matrix inliers; a hit is a map frame within 2 m. Metric VO: "
-          f"`kartvo odometry --frames {split}: --map`, scale and position from verified "
-          f"keyframe retrievals (sliding window of {scale['window']}), evaluated with SE(3) "
-          f"alignment only (no scale fitted): ATE {e.rmse:.3f} m over {path:.1f} m.")
+    if ctx.quick:
+        md = (f"**Quick mode (smoke test, not the protocol)**: map = the even frames of a short "
+              f"partial lap ({len(gm)} frames), queries = its odd frames ({len(ranked)}), VO "
+              f"over all frames with `--map`; SE(3) ATE {e.rmse:.3f} m over {path:.1f} m.")
+    else:
+        md = (f"Map: frames 0-{split - 1} (lap 1) of the demo recording, {len(gm)} geotagged "
+              f"frames, {gm.encoder.vocabs[0].size}-word RootSIFT VLAD, PCA {gm.encoder.dim}. "
+              f"Queries: every 4th frame of lap 2 ({len(ranked)}), top-{cfg.verify_top} "
+              "verified (essential-matrix inliers), re-ranked by distance to the position "
+              "from the verified rays; a hit is a map frame within 2 m. Metric VO: "
+              f"`kartvo odometry --frames {split}: --map`, scale and position from verified "
+              f"keyframe retrievals (sliding window of {scale['window']}), evaluated with "
+              f"SE(3) alignment only (no scale fitted): ATE {e.rmse:.3f} m over {path:.1f} m.")
     ok = rec_k[1] >= 0.9 and e.rmse <= 0.02 * path
     return DemoSection("Geo-tagged map and metric monocular VO", md, metrics,
                        [traj_path.with_suffix(".scale.png")], ok)

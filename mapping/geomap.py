@@ -171,8 +171,15 @@ class _Cluster:
             if scheduler:
                 self.client = Client(scheduler, timeout="10s")
             else:
-                self.cluster = LocalCluster(n_workers=max(1, workers or 1), threads_per_worker=1,
-                                            processes=processes, dashboard_address=None)
+                import warnings
+
+                with warnings.catch_warnings():
+                    # the scheduler's HTTP endpoint (health checks; no dashboard) moves off a
+                    # busy :8787 by itself and warns about it
+                    warnings.filterwarnings("ignore", message="Port .* is already in use")
+                    self.cluster = LocalCluster(n_workers=max(1, workers or 1),
+                                                threads_per_worker=1, processes=processes,
+                                                dashboard_address=None)
                 self.client = Client(self.cluster)
         except (OSError, TimeoutError) as e:
             raise MapError(f"cannot reach the Dask scheduler {scheduler or '(local)'}: {e}"
