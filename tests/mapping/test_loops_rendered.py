@@ -80,8 +80,9 @@ def test_loops_found_verified_and_closed(track, seed, stop):
     assert after <= 0.4 * before, (before, after)
     # every frame keeps a pose, loop-closed frames stay attached to their keyframes
     assert closed.poses.shape == (len(res.trajectory), 4, 4)
-    # --offline: global BA after the loops; the bar for renders is 0.1 % of the path
-    # (full two-lap UTrack: 0.056 m = 0.028 %)
+    # --offline: global BA after the loops; the bar for renders is 0.1 % of the path.
+    # Measured on these parts: UTrack 0.0542 m of 135.6 m (0.040 %), circuit 0.0752 m of
+    # 191.6 m (0.039 %); full two laps 0.028 % / 0.023 % (bench/posegraph_bench.py --offline)
     from mapping.offline import global_bundle_adjustment
 
     ba = global_bundle_adjustment(snap, closed, cfg)
