@@ -99,7 +99,7 @@ def test_granite_labels_with_the_default():
     """The labelled granite frames (datasets/granite_labels/README.md) with default settings.
     Measured (deterministic, one pass over the 33 frames): TP 23, FP 0, FN 10: precision 1.0,
     recall 0.70, F1 0.821, MAPD 0.61 px (median 0.35). The issue's target is F1 >= 0.90: NOT met;
-    this guards the measured figure. Tub 10 was used while developing (F1 1.0), tubs 34/35
+    this guards the measured figure. Tub 10 was used while developing (F1 0.952), tubs 34/35
     are held out (0.778, 0.706)."""
     dataset("donkeycar_tub_indoor_granite")
     entries, base = load_labels(LABELS)
