@@ -406,20 +406,32 @@ def _residuals(g: PoseGraph, poses: np.ndarray, scales: np.ndarray, edges: np.nd
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened residual norm, rotation error (deg) and translation error of ``edges``."""
     gtsam = _gtsam()
-    r = np.zeros(len(edges))
-    rot = np.zeros(len(edges))
-    tr = np.zeros(len(edges))
-    for n, e in enumerate(edges):
-        i, j = int(g.edge_i[e]), int(g.edge_j[e])
-        Tij, sij = relative(poses[i], poses[j], scales[i], scales[j])
-        z = to_gtsam_value(g.edge_T[e], float(g.edge_s[e]), g.sim3)
-        x = to_gtsam_value(Tij, sij, g.sim3)
-        err = np.asarray((gtsam.Similarity3 if g.sim3 else gtsam.Pose3).Logmap(z.between(x)))
-        L = np.linalg.cholesky(g.edge_info[e])
-        r[n] = float(np.linalg.norm(L.T @ err))
-        D = np.linalg.inv(g.edge_T[e]) @ Tij
-        rot[n] = np.rad2deg(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
-        tr[n] = float(np.linalg.norm(Tij[:3, 3] - g.edge_T[e][:3, 3]))
+    n = len(edges)
+    r = np.zeros(n)
+    if n == 0:
+        return r, np.zeros(0), np.zeros(0)
+    i, j = g.edge_i[edges], g.edge_j[edges]
+    Ri = np.swapaxes(poses[i, :3, :3], 1, 2)
+    Tij = np.tile(np.eye(4), (n, 1, 1))
+    Tij[:, :3, :3] = Ri @ poses[j, :3, :3]
+    Tij[:, :3, 3] = np.einsum("nij,nj->ni", Ri, poses[j, :3, 3] - poses[i, :3, 3]) / \
+        scales[i, None]
+    sij = scales[j] / scales[i]
+    Z = orthonormalised(g.edge_T[edges])
+    X = orthonormalised(Tij)
+    log = (gtsam.Similarity3 if g.sim3 else gtsam.Pose3).Logmap
+    chol: dict = {}
+    for k, e in enumerate(edges):
+        z = to_gtsam_value(Z[k], float(g.edge_s[e]), g.sim3, checked=True)
+        x = to_gtsam_value(X[k], float(sij[k]), g.sim3, checked=True)
+        err = np.asarray(log(z.between(x)))
+        key = g.edge_info[e].tobytes()
+        if key not in chol:
+            chol[key] = np.linalg.cholesky(g.edge_info[e])
+        r[k] = float(np.linalg.norm(chol[key].T @ err))
+    D = np.swapaxes(Z[:, :3, :3], 1, 2) @ X[:, :3, :3]
+    rot = np.rad2deg(np.arccos(np.clip((np.trace(D, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    tr = np.linalg.norm(Tij[:, :3, 3] - g.edge_T[edges, :3, 3], axis=1)
     return r, rot, tr
 
 
