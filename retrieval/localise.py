@@ -87,11 +87,17 @@ class MapLocaliser:
         cands = [cands[i] for i in order]
         verified = [c for c in cands if c.verification.ok]
         pos, from_rays = self._position(verified)
-        if cfg.rerank == "position" and from_rays:
-            # the rays' intersection is accurate to centimetres (UTrack lap 2: median 0.05 m)
-            # where the inlier count favours frames a few metres behind the query that see the
-            # same scene: the verified frames nearest to it come first
-            d = np.linalg.norm(self.gm.position[[c.map_row for c in verified]] - pos, axis=1)
+        if cfg.rerank == "position" and verified:
+            if from_rays:
+                # the rays' intersection is accurate to centimetres (UTrack lap 2: median
+                # 0.05 m) where the inlier count favours frames a few metres behind the query
+                # that see the same scene: the verified frames nearest to it come first
+                d = np.linalg.norm(self.gm.position[[c.map_row for c in verified]] - pos,
+                                   axis=1)
+            else:
+                # no usable intersection: the least rotation-compensated parallax means the
+                # smallest baseline, i.e. the nearest map frame
+                d = np.array([c.verification.parallax_px for c in verified])
             verified = [verified[i] for i in np.argsort(d, kind="stable")]
             cands = verified + [c for c in cands if not c.verification.ok]
         return QueryResult(tuple(cands[:max(k, 1)]), pos, len(verified))
@@ -107,12 +113,14 @@ class MapLocaliser:
         translation direction, the rays from their centres towards the query (direction
         ``R_wc_map @ -R^T t``) are intersected in the least-squares sense; the intersection is
         kept when the rays cross at an angle (smallest eigenvalue of sum(I - d d^T) >= 0.05),
-        lies in front of every ray and within 5 m of the best map frame. Otherwise: the best
-        verified map frame's position."""
+        lies in front of every ray and within 5 m of the nearest map frame. Otherwise: the
+        position of the verified map frame with the least rotation-compensated parallax."""
         if not verified:
             return None, False
         best = verified[:top]
-        p0 = self.gm.position[best[0].map_row]
+        # fallback: the verified frame with the least parallax (the smallest baseline)
+        near = min(best, key=lambda c: c.verification.parallax_px)
+        p0 = self.gm.position[near.map_row]
         A, b, rays = np.zeros((3, 3)), np.zeros(3), []
         for c in best:
             v = c.verification

@@ -27,6 +27,7 @@ class Verification:
     kind: str
     q_idx: np.ndarray
     m_idx: np.ndarray
+    parallax_px: float = float("inf")   # median rotation-compensated flow of the inliers
 
     @property
     def view_angle_deg(self) -> float:
@@ -82,4 +83,4 @@ def verify_pair(q_xy: np.ndarray, q_desc: np.ndarray, m_xy: np.ndarray, m_desc: 
     if kind == "rotation":
         t = np.zeros(3)
     return Verification(n_in >= min_inliers, n_in, len(m), R, t, kind, m.query_idx[inl],
-                        m.train_idx[inl])
+                        m.train_idx[inl], par)
