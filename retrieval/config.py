@@ -35,10 +35,10 @@ class RetrievalConfig:
     # order of the verified candidates: "inliers" (most essential-matrix inliers first),
     # "view" (smallest relative rotation of the viewing direction first, from the verified
     # relative pose): on TUM fr1/rpy, top-20 re-ranked, recall@1 0.77-0.81 by inliers,
-    # 0.95-0.97 by view (tests/retrieval/test_tum_recall.py); "position" (inliers, then the
-    # verified frames nearest to the query's position from their intersected rays): rendered
-    # circuit lap 2, recall@1 within 2 m 0.894 by inliers -> see tests/mapping/
-    # test_geomap_rendered.py
+    # 0.95-0.97 by view (tests/retrieval/test_tum_recall.py); "position" (the verified frames
+    # nearest to the query's position from their intersected rays, else least parallax first):
+    # rendered circuit zigzag lap 2, recall@1 within 2 m 0.894 by inliers, 1.000 by position
+    # on every 5th frame (tests/mapping/test_geomap_rendered.py)
     rerank: str = "position"
     ratio: float = 0.7
     min_inliers: int = 20
