@@ -106,6 +106,11 @@ def query_main(argv: list[str]) -> int:
     p.add_argument("-o", "--out", required=True, help="results CSV")
     p.add_argument("--index", choices=("exact", "balltree", "faiss"), default=None,
                    help="index kind (default: the map's, exact)")
+    p.add_argument("--rerank", choices=("position", "inliers", "view"), default=None,
+                   help="order of the verified candidates (default position; view = smallest "
+                        "change of viewing direction, for rotating cameras)")
+    p.add_argument("--verify-top", type=int, default=None,
+                   help="candidates verified geometrically (default 10)")
     args = p.parse_args(argv)
     apply_common(args)
     if args.k < 1:
@@ -124,7 +129,13 @@ def query_main(argv: list[str]) -> int:
     if args.frames:
         kw["frames"] = parse_frames(args.frames)
     src = open_source(args.source, kind, **kw)
-    loc = MapLocaliser(gm, src.camera, args.index)
+    from retrieval.config import RetrievalConfig
+    from retrieval.localise import QUERY_FIELDS
+
+    base = RetrievalConfig()
+    qcfg = gm.config.replace(**{f: getattr(base, f) for f in QUERY_FIELDS}).replace(
+        rerank=args.rerank, verify_top=args.verify_top)
+    loc = MapLocaliser(gm, src.camera, args.index, qcfg)
     fx = FeatureExtractor(gm.config.features, n_features=gm.config.n_features)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
