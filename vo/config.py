@@ -56,7 +56,12 @@ class VOConfig:
     # frames/s) 0.06-1.14 % vs 0.10-0.95 % of the path: the same band.
     klt_features: int = 700
     klt_window: int = 11              # KLT window (px), pyramid levels, iterations per level
-    klt_levels: int = 3
+    # 4 pyramid levels (was 3): at 10 frames/s on the kart (0.4 m per frame) the near road flows
+    # 25-90 px, beyond what 3 levels of an 11 px window follow. Two-lap rendered recordings
+    # (bench/vo_restart_bench.py, ORB+KLT), Sim(3) ATE % of the path: 10 frames/s seeds 21-24
+    # 1.31 1.60 1.42 0.31 -> 0.16 0.60 0.47 0.30 %, 30 frames/s UTrack seed 28 0.31 -> 0.24 %;
+    # kitti06 starts 0-9 median 0.0335 -> 0.026 m (range 0.022-0.047 -> 0.016-0.061).
+    klt_levels: int = 4
     klt_max_iter: int = 10
     klt_fb_max_px: float = 0.0        # forward-backward check threshold (0 = no backward pass)
     # Tracks without a map point must agree with the epipolar geometry of the PnP pose to the

@@ -85,9 +85,10 @@ def test_kitti_orb_flann_over_start_offsets(kitti_frames):
 def test_kitti_orb_klt_accuracy(kitti_frames):
     src, frames = kitti_frames
     res = run_vo(frames, src.camera, VOConfig(features="orb", matcher="klt"))
-    # measured 0.0324 m; starts 0-9: 0.032 0.031 0.036 0.045 0.034 0.033 0.026 0.022 0.047
-    # 0.035 m (std 0.0077): 0.032 + 2 x 0.0077 = 0.048
-    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.05
+    # measured 0.0301 m (4 KLT levels); starts 0-9: 0.030 0.019 0.043 0.061 0.023 0.050 0.034
+    # 0.016 0.018 0.022 m (median 0.026, std 0.015): 0.030 + 2 x 0.015 = 0.061. (3 levels:
+    # 0.032 ... median 0.0335, std 0.0078.)
+    assert ate(src.groundtruth, res.trajectory, "sim3").rmse <= 0.065
     assert res.stats.keyframes < len(frames) // 2                       # KLT: sparse keyframes
 
 
