@@ -117,8 +117,8 @@ def _sim(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
     if args.record:
         from vo.sim.rig import make_rig
 
-        cams = {c.name: c.camera for c in make_rig("kart", width=args.width,
-                                                     height=args.height)}
+        cams = {c.name: c.intrinsics_dict() for c in make_rig("kart", width=args.width,
+                                                                height=args.height)}
         recorder = Recorder(args.record, cams, args.fps, dcfg.record_queue, dcfg.record_flush_s,
                             meta={"simulated_drive": True, "track": args.track}).start()
     try:

@@ -77,9 +77,10 @@ def test_closed_loop_is_deterministic() -> None:
 def test_vanishing_point_steer_keeps_the_start_offset() -> None:
     """From 30 cm right of the lane centre the intercept steer brings the kart back; the
     vanishing-point steer sees only the heading error and keeps most of the offset (seed study
-    Part 2, here in closed loop). First 12 % of a counter-clockwise lap (7.4 s), 848x480.
-    Measured: intercept MAE 8.15 cm, vanishing 18.4 cm (ratio 2.26); over the full lap (the
-    KARTVO_STRESS test) see test_full_lap_start_offset."""
+    Part 2, here in closed loop). First 12 % of a counter-clockwise lap (7.4 s), 848x480,
+    seed 1 (deterministic). Measured: intercept MAE 7.87 cm with the default steer trim (8.15
+    without), vanishing 18.4 cm: ratio 2.3. The margin over 2 is thin on this short window;
+    over the full lap (KARTVO_STRESS test) the ratio is 12x."""
     base = dict(laps=0.12, start_offset_m=0.30, direction="ccw")
     inter = run_closed_loop(SimOptions(steer_method="intercept", **base)).report
     van = run_closed_loop(SimOptions(steer_method="vanishing", **base)).report
@@ -92,7 +93,10 @@ def test_vanishing_point_steer_keeps_the_start_offset() -> None:
 @pytest.mark.parametrize("direction", ["ccw", "cw"])
 def test_full_lap_intercept_steer(direction: str) -> None:
     """UTrack, 848x480, default nuisances, intercept steer, one full lap from the lane centre:
-    MAE <= 1.5 cm (the real kart: 2.37-3.22 cm), no tyre on a boundary line."""
+    MAE <= 1.5 cm (the real kart: 2.37-3.22 cm), no tyre on a boundary line.
+    Measured (nuisance seeds 1 / 2): ccw 0.952 / 0.912 cm (max 3.15 / 2.32 cm), cw 0.981 /
+    1.005 cm (max 2.42 / 2.49 cm); lap 49.4 s. Without the steer trim (trim_ki = 0): ccw
+    0.844 cm, cw 2.555 cm (3.2 cm outside in the right bends: the misalignment's bias)."""
     r = run_closed_loop(SimOptions(direction=direction, laps=1.0)).report
     assert r["laps_completed"] == 1 and r["final_state"] == "engaged"
     assert r["off_track_events"] == 0
@@ -102,6 +106,9 @@ def test_full_lap_intercept_steer(direction: str) -> None:
 @pytest.mark.slow
 @STRESS
 def test_full_lap_start_offset() -> None:
+    """From 30 cm right, one counter-clockwise lap. Measured: intercept 1.97 cm (1.81 without
+    the trim), vanishing 24.0 cm without the trim: the kart crosses the lane in the first bend
+    and rides along the left line held in by the off-track module (the seed's observation)."""
     base = dict(laps=1.0, start_offset_m=0.30, direction="ccw")
     inter = run_closed_loop(SimOptions(steer_method="intercept", **base)).report
     van = run_closed_loop(SimOptions(steer_method="vanishing", **base)).report

@@ -125,4 +125,6 @@ def test_kill_9_loses_at_most_one_second(tmp_path: Path) -> None:
     assert len(list(src)) == len(ts) > 0
     lost_s = last_t - float(ts[-1])
     print(f"kill -9: {lost_s:.3f} s of accepted ticks lost")
+    # measured over 4 runs on the loaded 2-core machine: 0.06, 0.26, 0.35, 0.37 s (flush every
+    # 0.5 s + up to 8 queued ticks); the bound is the "at most the last second"
     assert lost_s <= 1.0, f"lost {lost_s:.2f} s of recording"
