@@ -67,6 +67,13 @@ def verify_pair(q_xy: np.ndarray, q_desc: np.ndarray, m_xy: np.ndarray, m_desc: 
     pm = np.asarray(m_xy, dtype=np.float64)[m.train_idx]
     if K_map is not None:
         pm = to_camera_pixels(pm, K_map, K)
+    still = np.linalg.norm(pq - pm, axis=1) < ransac_px
+    if still.mean() > 0.5:
+        # (nearly) the same view: the essential matrix is degenerate without motion, and the
+        # matches that did not move are the inliers (no rotation, no translation)
+        n_in = int(still.sum())
+        return Verification(n_in >= min_inliers, n_in, len(m), np.eye(3), np.zeros(3),
+                            "rotation", m.query_idx[still], m.train_idx[still], 0.0)
     E, mask = cv2.findEssentialMat(pm, pq, K, method=cv2.USAC_MAGSAC, prob=0.999,
                                    threshold=ransac_px)
     if E is None or mask is None or E.shape != (3, 3):

@@ -27,44 +27,51 @@ def rec() -> Path:
 
 @pytest.fixture(scope="module")
 def built(rec: Path, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("geomap") / "map"
-    rc = kartvo(["map", "build", str(rec), "-o", str(out), "--frames", "0:24", "--workers",
-                 "1", "-q", *SMALL])
+    """A map of the even frames 0-22 (the geotag file lists only those)."""
+    tmp = tmp_path_factory.mktemp("geomap")
+    lines = (rec / "groundtruth" / "geotags.csv").read_text().splitlines()
+    tags = tmp / "even.csv"
+    tags.write_text("\n".join(lines[:1] + lines[1::2]) + "\n")
+    out = tmp / "map"
+    rc = kartvo(["map", "build", str(rec), "--geotags", str(tags), "-o", str(out), "--frames",
+                 "0:24", "--workers", "1", "-q", *SMALL])
     assert rc == 0
     return out
 
 
 def test_build_writes_a_checked_map(built: Path, rec: Path) -> None:
     gm = load_map(built)
-    assert list(gm.frame) == list(range(24))            # --frames kept the source indices
+    assert list(gm.frame) == list(range(0, 24, 2))      # source indices; untagged rows left out
     m = json.loads((built / MANIFEST).read_text())
-    assert m["counts"]["frames"] == 24 and m["build"]["workers"] == 1
+    assert m["counts"]["frames"] == 12 and m["build"]["workers"] == 1
+    assert m["build"]["frames_without_tag"] == 12
     assert m["vocabulary"]["words"] == 16 and m["pca"]["dim"] == 8
     assert not (built / ".partial").exists()
     # camera centres = geotag body pose @ mount: 20 cm ahead of and 19 cm above the tag
     tags = np.loadtxt(rec / "groundtruth" / "geotags.csv", delimiter=",", skiprows=1)
     gt = np.loadtxt(rec / "groundtruth" / "centre_tum.txt")
-    np.testing.assert_allclose(gm.position[:, :2], gt[:24, 1:3], atol=0.02)
-    assert np.all(np.linalg.norm(gm.position[:, :2] - tags[:24, 2:4], axis=1) > 0.15)
+    np.testing.assert_allclose(gm.position[:, :2], gt[0:24:2, 1:3], atol=0.02)
+    assert np.all(np.linalg.norm(gm.position[:, :2] - tags[0:24:2, 2:4], axis=1) > 0.15)
 
 
 def test_query_csv(built: Path, rec: Path, tmp_path: Path) -> None:
     out = tmp_path / "q.csv"
-    assert kartvo(["map", "query", str(built), str(rec), "--frames", "26:30", "-k", "3",
+    assert kartvo(["map", "query", str(built), str(rec), "--frames", "13:17", "-k", "3",
                    "-o", str(out), "-q"]) == 0
     rows = list(csv.DictReader(out.open()))
     assert list(rows[0]) == ["query", "rank", "map_frame", "distance", "inliers", "x", "y", "z"]
-    assert [int(r["query"]) for r in rows] == [26, 26, 26, 27, 27, 27, 28, 28, 28, 29, 29, 29]
+    assert [int(r["query"]) for r in rows] == [13, 13, 13, 14, 14, 14, 15, 15, 15, 16, 16, 16]
     assert [int(r["rank"]) for r in rows[:3]] == [1, 2, 3]
     gt = np.loadtxt(rec / "groundtruth" / "centre_tum.txt")
     for r in rows[::3]:
-        # map = frames 0-23, 0.4 m apart: the best map frame is among the last ones, verified
-        assert int(r["map_frame"]) >= 20 and int(r["inliers"]) >= 20
-        q = gt[int(r["query"]), 1:3]
-        err = np.linalg.norm([float(r["x"]), float(r["y"])] - q)
-        # the position comes from map frames (the query is 1.2-2.4 m past the map's end):
-        # no worse than the nearest map frame plus half a frame spacing
-        assert err <= np.linalg.norm(gt[23, 1:3] - q) + 0.2
+        # map = even frames 0-22, 0.8 m apart: an even query finds itself, an odd one (0.4 m
+        # from two map frames) one of its neighbours
+        q = int(r["query"])
+        assert abs(int(r["map_frame"]) - q) == q % 2 and int(r["inliers"]) >= 20
+        err = np.linalg.norm([float(r["x"]), float(r["y"])] - gt[q, 1:3])
+        # measured: 0.001 m for the even queries (themselves), 0.400 m for the odd ones (on
+        # this straight the rays are parallel, so the nearest verified frame's position)
+        assert err <= 0.45
 
 
 def test_interrupted_build_resumes(rec: Path, tmp_path: Path) -> None:

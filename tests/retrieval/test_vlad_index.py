@@ -128,3 +128,23 @@ def test_scale_refused_when_the_map_positions_do_not_move() -> None:
     vo = np.column_stack((np.arange(10.0), np.zeros(10), np.zeros(10)))
     with pytest.raises(RetrievalError, match="enough motion"):
         windowed_similarity(np.arange(10), vo, np.ones((10, 3)), np.ones(10), 10)
+
+
+def test_verify_same_view_and_rejects_unrelated() -> None:
+    from retrieval.verify import verify_pair
+
+    rng = np.random.default_rng(7)
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    X = np.column_stack((rng.uniform(-3, 3, 200), rng.uniform(-2, 2, 200),
+                         rng.uniform(4, 12, 200)))
+    uv = (X @ K.T)[:, :2] / X[:, 2:]
+    desc = rng.random((200, 128), dtype=np.float32)
+    same = verify_pair(uv, desc, uv, desc, K)
+    assert same.ok and same.inliers == 200 and same.kind == "rotation"
+    # 0.3 m sideways: an essential matrix with the right translation direction
+    uv2 = ((X - [0.3, 0, 0]) @ K.T)[:, :2] / X[:, 2:]
+    moved = verify_pair(uv2, desc, uv, desc, K)
+    assert moved.ok and moved.kind == "ok" and moved.inliers >= 190
+    np.testing.assert_allclose(np.abs(moved.t), [1, 0, 0], atol=0.02)
+    other = verify_pair(uv, rng.random((200, 128), dtype=np.float32), uv, desc, K)
+    assert not other.ok
