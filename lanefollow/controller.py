@@ -355,6 +355,10 @@ class ThreadedLoop:
     def stop(self) -> None:
         self._stop.set()
 
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
     def _watchdog_loop(self) -> None:
         period = 1.0 / self.c.cfg.watchdog_hz
         nxt = time.monotonic()

@@ -208,11 +208,11 @@ def _kart(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
 
     threading.Thread(target=keys, daemon=True).start()
     if args.engage:
-        def auto() -> None:
+        def auto() -> None:  # try for 10 s while the loop runs, then give up (logged)
             for _ in range(100):
-                time.sleep(0.1)
-                if ctl.engage("operator engage (--engage)"):
+                if loop.stopped or ctl.engage("operator engage (--engage)"):
                     return
+                time.sleep(0.1)
         threading.Thread(target=auto, daemon=True).start()
     try:
         loop.run(args.duration)
