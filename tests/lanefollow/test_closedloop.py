@@ -79,8 +79,8 @@ def test_vanishing_point_steer_keeps_the_start_offset() -> None:
     vanishing-point steer sees only the heading error and keeps most of the offset (seed study
     Part 2, here in closed loop). First 12 % of a counter-clockwise lap (7.4 s), 848x480,
     seed 1 (deterministic). Measured: intercept MAE 7.87 cm with the default steer trim (8.15
-    without), vanishing 18.4 cm: ratio 2.3. The margin over 2 is thin on this short window;
-    over the full lap (KARTVO_STRESS test) the ratio is 12x."""
+    without), vanishing 18.57 cm (18.4 without): ratio 2.36. The margin over 2 is thin on this
+    short window; over the full lap (KARTVO_STRESS test) the ratio is 12x."""
     base = dict(laps=0.12, start_offset_m=0.30, direction="ccw")
     inter = run_closed_loop(SimOptions(steer_method="intercept", **base)).report
     van = run_closed_loop(SimOptions(steer_method="vanishing", **base)).report
@@ -107,7 +107,7 @@ def test_full_lap_intercept_steer(direction: str) -> None:
 @STRESS
 def test_full_lap_start_offset() -> None:
     """From 30 cm right, one counter-clockwise lap. Measured: intercept 1.97 cm (1.81 without
-    the trim), vanishing 24.0 cm without the trim: the kart crosses the lane in the first bend
+    the trim), vanishing 24.12 cm (24.01 without): the kart crosses the lane in the first bend
     and rides along the left line held in by the off-track module (the seed's observation)."""
     base = dict(laps=1.0, start_offset_m=0.30, direction="ccw")
     inter = run_closed_loop(SimOptions(steer_method="intercept", **base)).report
