@@ -20,7 +20,7 @@ def stage(ctx: Any) -> Any:
     # stage well under a minute; --quick (tests) drives 4 m.
     laps = 0.04 if ctx.quick else 0.25
     opts = SimOptions(track="utrack", laps=laps, direction="ccw", seed=1,
-                      start_offset_m=0.15, nuisances="default")
+                      start_offset_m=0.0, nuisances="default")
     res = run_closed_loop(opts)
     r = res.report
     out = Path(ctx.out)
@@ -33,7 +33,7 @@ def stage(ctx: Any) -> Any:
                "dropped ticks": r["dropped_ticks"]}
     srcs = ", ".join(f"{k} {v}" for k, v in sorted(r["decision_sources"].items()))
     md = (f"Closed loop on the UTrack ({laps:g} lap, counter-clockwise, 848x480, default "
-          f"nuisances, start 15 cm right of the lane centre): the controller of `kartvo drive` "
+          f"nuisances, from the lane centre, engaged at 0.2 s): the controller of `kartvo drive` "
           f"sends ACCEL/BRAKE/STEER_CMD frames ({r['rate_hz']:g} Hz, the processing rate) on a "
           f"virtual CAN bus to the simulated ECU of a kinematic bicycle kart (front-wheel "
           f"misalignment {r['kart']['misalign_deg']} deg, {r['kart']['cross_slope_pct']} % "
@@ -45,6 +45,8 @@ def stage(ctx: Any) -> Any:
           f"({r['dropped_ticks']} ticks over the {1e3 / r['rate_hz']:.1f} ms period). "
           f"{r['sim_time_s']} s simulated in {time.perf_counter() - t0:.1f} s. Full laps and "
           f"fault runs: `kartvo drive --sim --report report.json --plot report.png`.\n")
-    ok = r["off_track_events"] == 0 and r["mae_deviation_cm"] <= 5.0
+    # a loose guard (the closed-loop tests hold the measured figures): full laps measure
+    # 0.9-1.0 cm, the start transient from rest adds a little on short runs
+    ok = r["off_track_events"] == 0 and r["mae_deviation_cm"] <= 3.0
     return DemoSection(title="Closed-loop drive (controller + CAN + simulated kart)",
                        markdown=md, metrics=metrics, figures=[fig], ok=ok)
