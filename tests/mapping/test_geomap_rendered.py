@@ -6,11 +6,18 @@ another line than lap 1): a map from lap 1, lap 2 against it.
 - metric VO: lap 2's trajectory in the map's frame with SE(3) alignment only (no scale fitted),
   ATE as a share of the lap's path.
 
-Measured (10 frames/s, 0.4 m between frames, seed 3, default settings):
-- UTrack (102.8 m a lap): `kartvo map query` on every lap-2 frame recall@1 0.981, @5 1.000
-  within 2 m; metric VO ATE SE(3) 0.061 m (0.06 %), with no alignment at all 0.063 m;
-  135/135 keyframes verified, window scales 0.716-0.730 m per VO unit.
-- circuit: see the asserts.
+Measured (10 frames/s, 0.4 m between frames, default settings, this code):
+- UTrack seed 3 (102.8 m a lap): this test recall@1 1.000, @5 1.000 over 135 keyframes;
+  ATE SE(3) 0.054 m = 0.05 % (135/135 verified). `kartvo map query` on every lap-2 frame:
+  recall@1 0.981 / @5 1.000 with inlier ranking (before the position ranking).
+- UTrack seed 4: `kartvo odometry --map` ATE SE(3) 0.066 m (0.06 %), no alignment 0.076 m;
+  `kartvo map query` every lap-2 frame recall@1 0.996, @5 1.000.
+- circuit seed 3 (158.8 m a lap): this test recall@1 0.977, @5 0.991 over 216 keyframes;
+  ATE SE(3) 0.045 m = 0.03 %. `kartvo map query` on every lap-2 frame: recall@1 0.990, @5
+  0.9975 (inlier ranking was 0.894 / 0.995).
+The ATE is 20x inside its bar; recall@5 on the circuit keyframes is AT the issue's bar (2 of 216
+keyframes without a map frame within 2 m in their top 5), so that assert has no margin.
+CPU: about 17 min wall for both tracks on the loaded shared machine (slow).
 """
 
 from __future__ import annotations
@@ -24,24 +31,24 @@ import pytest
 from vo.cli import main as kartvo
 
 
-def _recording(track: str) -> Path:
+def _recording(track: str, seed: int = 3) -> Path:
     from vo.demo import cache_dir
     from vo.sim.record import render_recording
 
-    out = cache_dir() / f"retrieval-{track}-zigzag-2lap-seed3"
+    out = cache_dir() / f"retrieval-{track}-zigzag-2lap-seed{seed}"
     if not (out / "COMPLETE").exists():
-        render_recording(track=track, laps=2, seed=3, out=out, profile="zigzag",
+        render_recording(track=track, laps=2, seed=seed, out=out, profile="zigzag",
                          cameras=("centre",), progress=False)
     return out
 
 
-def _run(track: str, tmp: Path) -> dict:
+def _run(track: str, tmp: Path, seed: int = 3) -> dict:
     from mapping.geomap import build_map
     from vo.evaluate import ate
     from vo.sources import open_source
     from vo.trajectory import Trajectory
 
-    rec = _recording(track)
+    rec = _recording(track, seed)
     n = json.loads((rec / "recording.json").read_text())["frames"]
     split = n // 2
     mapdir = tmp / "map"
@@ -71,6 +78,6 @@ def test_map_lap1_metric_vo_lap2(track: str, tmp_path: Path) -> None:
     r = _run(track, tmp_path)
     print(track, r)
     assert r["queries"] >= 80
-    assert r["recall@1"] >= 0.95          # the issue's bar
-    assert r["recall@5"] >= 0.99
-    assert r["ate_pct"] <= 1.0            # SE(3) only: scale from the map
+    assert r["recall@1"] >= 0.95          # the issue's bar (measured 1.000 / 0.977)
+    assert r["recall@5"] >= 0.99          # the issue's bar (measured 1.000 / 0.991: no margin)
+    assert r["ate_pct"] <= 1.0            # SE(3) only, scale from the map (0.05 / 0.03 %)
