@@ -18,6 +18,21 @@ each stage.
 
 Prints wall and CPU seconds (the machine may be shared: CPU time is this process's), the
 iterations and the ATE before/after. Target (issue 11): <= 1 s for 5 000 poses.
+
+Measured 2026-12-18 on the shared 2-core machine (load 15-37, so wall times are 5-20x the CPU
+times; CPU seconds, optimise() / GTSAM's bare LM on the same factor graph): laps 1000 (101+10
+loops) 0.40 / 0.09 (0.19 after the residuals were vectorised); laps 5000 (901+90) 2.68 / 1.18;
+laps 20000 (3901+390) 31.0 / 24.9; KITTI 00 4541 (149+15) 0.82 / 0.41. Every wrong loop
+down-weighted; true loops down-weighted: 0, 1, 21 of 3901, 0. ISAM2 fed vertex by vertex, 1000
+poses: 4.35 s CPU (1224 updates).
+
+--offline, full two-lap renders (SIFT+BF, CPU ms/frame VO + loops + BA = total): UTrack s1
+125/125 revisits, 0 false, Sim(3) ATE 0.386 -> 0.0905 -> 0.0561 m (0.028 % of the path),
+88+17+8 = 113; circuit s1 213/213, 0.609 -> 0.109 -> 0.0708 (0.023 %), 139; UTrack s2 85/85,
+0.469 -> 0.039 -> 0.032 (0.016 %), 110; circuit s2 217/218, 1.379 -> 0.169 -> 0.0944 (0.030 %),
+122; circuit s3 207/207, 0.757 -> 0.232 -> 0.0468 (0.015 %), 110; UTrack s3 cw 125/126,
+0.673 -> 0.0395 -> 0.0397 (0.020 %), 124; UTrack s4 cw 128/128, 0.512 -> 0.065 -> 0.0366
+(0.018 %), 117; no false loop anywhere. kitti06 0-50: 0.0249 -> 0.0232 m, 101 ms/frame CPU.
 """
 
 from __future__ import annotations
