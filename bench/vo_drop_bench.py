@@ -5,7 +5,8 @@ against the all-frames runs from the same starts. Prints every run's Sim(3) ATE,
 their ratio and the spread of the ratio over resamplings of the patterns.
 
     .venv/bin/python bench/vo_drop_bench.py [--patterns 10] [--starts 0,1,2] [--no-read-ahead]
-        [--features sift --matcher bf] [--set ba_anchors=3] [--json OUT.json]
+        [--features sift --matcher bf] [--set ratio=0.8] [--json OUT.json]
+        [--source RECORDING --cam centre --frames 100]
 
 Run it under ``OPENCV_FOR_THREADS_NUM=1`` (or other values) to see the thread-count spread.
 """
@@ -61,14 +62,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--features", default="sift")
     ap.add_argument("--matcher", default="bf")
     ap.add_argument("--no-read-ahead", action="store_true")
+    ap.add_argument("--source", type=Path, help="another recording (default: kitti06_vo)")
+    ap.add_argument("--cam", default="centre", help="camera of a kart recording")
+    ap.add_argument("--frames", type=int, help="use only the first FRAMES frames")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a VOConfig setting (Python literal), e.g. ba_anchors=3")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
-    src = open_source(DATA / "kitti06_vo")
-    frames = list(src)
+    if a.source is None:
+        src = open_source(DATA / "kitti06_vo")
+    else:
+        src = open_source(a.source, cam=a.cam)
+    frames = list(src)[: a.frames]
     images = [f.image for f in frames]
-    gt = src.groundtruth.poses
+    gt = src.groundtruth.poses[: len(frames)]
     n = len(images)
     extra = {k: ast.literal_eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     cfg = VOConfig(features=a.features, matcher=a.matcher, **extra)

@@ -1,6 +1,9 @@
 """Monocular VO on real sequences (../shared/data): accuracy, scale consistency under irregular
 frame rates, metric scale from the camera height, rotation-only motion, and frames without
-features. Figures measured on this machine are in the comments; thresholds are the targets."""
+features. Figures measured on this machine are in the comments with their spread over start
+offsets or step patterns; the kitti06 thresholds are the figure plus at least twice that
+spread (notes/helpers/vo_spreads.md); the TUM and rendered-kart ones are still their issues'
+targets (spreads not measured yet)."""
 
 from __future__ import annotations
 
@@ -172,7 +175,10 @@ def test_start_with_little_parallax_keeps_the_first_frames():
     steps = np.linalg.norm(np.diff(gt.positions, axis=0), axis=1)
     ratio = est / steps
     assert ratio[:3].min() > 0.5 * np.median(ratio)     # no frozen start
-    assert ate(gt, res.trajectory, "sim3").rmse <= 0.08  # measured 0.020 m
+    # measured 0.020 m; the 30 drop runs of the protocol above scatter 0.020-0.051 m (std
+    # 0.0099): 0.020 + 2 x 0.0099 = 0.040, but this is one more such run, so its bound is the
+    # drop runs' worst plus one std
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.06
 
 
 def test_broken_tracks_are_linked_to_their_old_points(kitti_frames, sift_bf):
@@ -182,8 +188,9 @@ def test_broken_tracks_are_linked_to_their_old_points(kitti_frames, sift_bf):
     assert sift_bf.stats.fused_points > 0                          # measured 14
     off = run_vo(frames, src.camera, VOConfig(fuse_points=False))
     assert off.stats.fused_points == 0
-    # measured 0.028 m without (0.025 with); both within the target
-    assert ate(src.groundtruth, off.trajectory, "sim3").rmse <= 0.08
+    # measured 0.028 m without (0.025 with); without, over starts 0-4: 0.0283 0.0278 0.0278
+    # 0.0374 0.0269 m (std 0.0043): 0.028 + 2 x 0.0043 = 0.037, and start 3's 0.0374 inside
+    assert ate(src.groundtruth, off.trajectory, "sim3").rmse <= 0.045
 
 
 def test_kitti_camera_height_gives_metric_scale(kitti_frames):
