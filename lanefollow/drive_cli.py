@@ -15,9 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from lanefollow import LaneError
-from lanefollow.config import load_config, parse_set, preset_names
-from lanefollow.drive_config import drive_config
-from vo.cliutil import apply_common, make_parser
+from lanefollow.config import preset_names
+from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser
 
 log = logging.getLogger("lanefollow.drive")
 
@@ -69,12 +68,10 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--nuisances", default="default", help="none | default | harsh")
     g.add_argument("--report", default=None, help="report JSON (simulation)")
     g.add_argument("--plot", default=None, help="report plot PNG (simulation)")
-    p.add_argument("--preset", default="kart",
-                   help=f"lane settings preset: {', '.join(preset_names())} or a TOML file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a lane setting (repeatable)")
-    p.add_argument("--drive-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a drive setting (repeatable), e.g. halt_brake=0.8")
+    # the project's settings scheme: --preset (lane), --config FILE.toml ([drive], [lane]),
+    # --set drive.halt_brake=0.8 / --set lane.canny_low=60 (bare keys mean [drive])
+    add_config_options(p, "drive", presets=True, default_preset="kart",
+                       preset_names=preset_names())
     return p
 
 
@@ -87,8 +84,8 @@ def drive_main(argv: list[str]) -> int:
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise LaneError(f"--{name} must be a positive number, got {v:g}")
-    dcfg = drive_config(**parse_set(args.drive_set))
-    lcfg = load_config(args.preset, **parse_set(args.set))
+    dcfg = config_from_args(args, "drive")
+    lcfg = config_from_args(args, "lane")
     if args.sim:
         return _sim(args, dcfg, lcfg)
     return _kart(args, dcfg, lcfg)

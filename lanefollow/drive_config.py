@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from lanefollow import LaneError
+from vo.settings import coerce_field
 
 
 @dataclass(frozen=True)
@@ -94,9 +95,8 @@ def drive_config(**overrides: Any) -> DriveConfig:
     for k, v in overrides.items():
         if k not in known:
             raise LaneError(f"unknown drive setting {k!r}")
-        d = getattr(base, k)
-        try:
-            changes[k] = bool(v) if isinstance(d, bool) else type(d)(v)
-        except (TypeError, ValueError):
-            raise LaneError(f"bad value for drive setting {k}: {v!r}") from None
+        try:   # typed like every settings value (bool("False") would be True)
+            changes[k] = coerce_field(DriveConfig, k, v)
+        except ValueError as e:
+            raise LaneError(f"bad value for drive setting {k}: {e}") from None
     return replace(base, **changes)

@@ -598,12 +598,12 @@ for cid, (extra, files, why) in {
 case("out-config-show-is-folder", "config show -o {d}/outdir", OUT_DIR, "outdir",
      needs="vo.commands.config")
 case("arg-config-unknown-sub", "config frobnicate", {}, "frobnicate", needs="vo.commands.config")
-# (not yet: `drive --sim --duration -1` runs the whole simulation, `--fps 0` names rate_hz,
-#  `optimise -o` over its own graph and `config show -o` into a missing folder are accepted)
 for aid, (extra, why) in {"laps-text": ("--sim --laps many", "--laps"),
                           "can-spec-bad": ("--can nonsense", "nonsense"),
                           "fault-bad": ("--sim --fault explode", "explode"),
-                          "drive-set-unknown": ("--sim --drive-set no_such=1", "no_such")}.items():
+                          "drive-set-unknown": ("--sim --set drive.no_such=1", "no_such"),
+                          "drive-set-bool": ("--sim --set require_heartbeat=maybe",
+                                             "require_heartbeat")}.items():
     case(f"arg-drive-{aid}", f"drive {extra}", {}, why, needs="lanefollow.drive_cli",
          timeout=30)
 case("out-drive-record-is-file", "drive --sim --record {d}/afile", {"afile": "x\n"}, "afile",

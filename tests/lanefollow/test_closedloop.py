@@ -145,7 +145,8 @@ def test_drive_sim_cli_report_plot_and_recording(tmp_path: Path) -> None:
     (["drive", "--sim", "--duration", "-1"], "--duration must be a positive number"),
     (["drive", "--sim", "--report", "/no/such/dir/r.json"], "does not exist"),
     (["drive", "--can", "bogus"], "bad CAN bus spec"),
-    (["drive", "--sim", "--drive-set", "halt_brake=3"], "halt_brake"),
+    (["drive", "--sim", "--set", "drive.halt_brake=3"], "halt_brake"),
+    (["drive", "--sim", "--set", "lane.canny_low=-5"], "canny_low"),
     (["can", "listen"], "unknown can command"),
     (["can", "monitor", "--can", "nosuch:x"], "cannot open CAN bus"),
 ])
