@@ -18,9 +18,9 @@ above it).
 Layers, the later one wins: the dataclass defaults, a preset, ``--config FILE.toml`` files in
 order, ``--set section.key=value`` options, then a command's own options (``--ratio`` ...).
 A preset is a config file of the same shape, looked up by name in the ``PRESET_DIR`` of each
-section's module (``lanefollow/presets/kart.toml`` ...); a preset file there whose tables are not
-section names (the lane presets group keys in ``[camera]``, ``[preprocess]`` ...) belongs wholly
-to that module's section. Inside a section, sub-tables only group keys for people
+section's module (``lanefollow/presets/kart.toml`` ...: ``[lane.camera]``, ``[lane.preprocess]``
+...); a preset file there whose tables are not section names (a user's older preset with
+``[camera]`` ...) belongs wholly to that module's section. Inside a section, sub-tables only group keys for people
 (``[lane.camera]``); every key must be a field of the dataclass.
 
 Each value is checked against the field's type annotation: ``bool`` takes true/false, 1/0,
