@@ -20,8 +20,8 @@ order, ``--set section.key=value`` options, then a command's own options (``--ra
 A preset is a config file of the same shape, looked up by name in the ``PRESET_DIR`` of each
 section's module (``lanefollow/presets/kart.toml`` ...: ``[lane.camera]``, ``[lane.preprocess]``
 ...); a preset file there whose tables are not section names (a user's older preset with
-``[camera]`` ...) belongs wholly to that module's section. Inside a section, sub-tables only group keys for people
-(``[lane.camera]``); every key must be a field of the dataclass.
+``[camera]`` ...) belongs wholly to that module's section. Inside a section, sub-tables only
+group keys for people (``[lane.camera]``); every key must be a field of the dataclass.
 
 Each value is checked against the field's type annotation: ``bool`` takes true/false, 1/0,
 yes/no, on/off (never ``bool("False")``); ``int`` a whole number (2.9 is an error); ``float``
