@@ -15,8 +15,11 @@ Measured (10 frames/s, 0.4 m between frames, default settings, this code):
 - circuit seed 3 (158.8 m a lap): this test recall@1 0.977, @5 0.991 over 216 keyframes;
   ATE SE(3) 0.045 m = 0.03 %. `kartvo map query` on every lap-2 frame: recall@1 0.990, @5
   0.9975 (inlier ranking was 0.894 / 0.995).
-The ATE is 20x inside its bar; recall@5 on the circuit keyframes is AT the issue's bar (2 of 216
-keyframes without a map frame within 2 m in their top 5), so that assert has no margin.
+- circuit seed 4 (same protocol, `_run("circuit", tmp, seed=4)`): recall@1 0.983, @5 1.000
+  over 176 keyframes; ATE SE(3) 0.046 m = 0.03 %.
+The ATE is 20x inside its bar; circuit recall@1 0.977-0.983 over two seeds; recall@5 on the
+circuit keyframes 0.991-1.000 is AT the issue's bar for seed 3 (2 of 216 keyframes without a
+map frame within 2 m in their top 5), so that assert has no margin.
 CPU: about 17 min wall for both tracks on the loaded shared machine (slow).
 """
 
