@@ -17,35 +17,31 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import threading
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
 
 import numpy as np
 
-from vo.ba import WindowJob, apply_window, build_window, solve_window
 from vo.camera import PinholeCamera
 from vo.config import VOConfig
-from vo.features import FeatureExtractor, Features, _to_gray
-from vo.ground import metric_trajectory, road_mask, track_ground
+from vo.features import _to_gray
+from vo.frontend import PreparedFrame, make_frontend
+from vo.ground import metric_trajectory
 from vo.guided import match_by_projection
-from vo.matching import DescriptorMatcher
+from vo.localmap import LocalBA, attach_points, window_ids
+from vo.mapinit import initialise
 from vo.pose import (
-    epipolar_errors_px,
     inv_T,
     make_T,
     refine_pose,
     relative_pose,
-    reprojection_errors,
     rotation_parallax,
     scaled_motion,
     solve_pnp,
     triangulate,
 )
+from vo.roadscale import RoadTracks
 from vo.threads import one_blas_thread, opencv_threads, prefetch
-from vo.tracking import KLTTracker, occupancy_mask
 from vo.trajectory import Trajectory
 from vo.vomap import FrameRecord, Keyframe, MapPoints, MapSnapshot, Observation, snapshot
 from vo.vostats import VOResult, VOStats
@@ -55,32 +51,22 @@ __all__ = ["MonocularVO", "PreparedFrame", "VOResult", "VOStats", "run_vo"]
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class PreparedFrame:
-    """What :meth:`MonocularVO.prepare` computes from an image alone."""
-
-    feats: Features | None       # descriptor modes: spread features (raw pixels)
-    feats_u: np.ndarray | None   # ... undistorted
-    grey: np.ndarray | None      # grey image for LK (tracking, or sub-pixel match refinement)
-
-
 class MonocularVO:
-    """Feed frames with :meth:`process`; read the result with :meth:`trajectory`."""
+    """Feed frames with :meth:`process`; read the result with :meth:`trajectory`.
+
+    The orchestrator: correspondences come from the front end (:mod:`vo.frontend`), the map
+    starts in :mod:`vo.mapinit`, keyframe points and the bundle adjustment are in
+    :mod:`vo.localmap`, the camera-height road tracks in :mod:`vo.roadscale`; PnP tracking,
+    the motion model, recovery and the keyframe decision are here.
+    """
 
     def __init__(self, camera: PinholeCamera, config: VOConfig | None = None) -> None:
         self.cfg = cfg = config or VOConfig()
         self.camera = camera
         self.K = camera.K
-        self.klt_mode = cfg.matcher == "klt"
-        self.extractor = self._new_extractor()
-        self._local = threading.local()
-        self.matcher = None if self.klt_mode else DescriptorMatcher(
-            cfg.matcher, binary=cfg.binary, ratio=cfg.ratio, mutual=cfg.mutual)
-        self.klt = KLTTracker(cfg.klt_window, cfg.klt_levels, cfg.klt_fb_max_px,
-                              max_iter=cfg.klt_max_iter)
-        self.refiner = (KLTTracker(cfg.refine_window, 1, cfg.refine_fb_max_px)
-                        if cfg.refine_matches and not self.klt_mode else None)
-        self._kf_pyr = None
+        self.frontend = make_frontend(camera, cfg)
+        self.klt_mode = self.frontend.klt_mode
+        self.matcher = self.frontend.matcher
         self.map = MapPoints()
         self.kfs: dict[int, Keyframe] = {}
         self.kf: Keyframe | None = None
@@ -101,16 +87,9 @@ class MonocularVO:
         self._init_fading_px = cfg.parallax_px(cfg.init_parallax_fading_deg, f)
         self._kf_par_px = cfg.parallax_px(cfg.kf_parallax_deg, f)
         self._kf_min_par_px = cfg.parallax_px(cfg.kf_min_parallax_deg, f)
-        # KLT state: pyramid of the last tracked image, track positions (raw px), KF feature idx
-        self._pyr = None
-        self._trk_raw = np.zeros((0, 2))
-        self._trk_kf = np.zeros(0, dtype=np.int64)
         self._kf_hooks: list[Callable[[MonocularVO, Keyframe], None]] = []
-        self._ba_pool: ThreadPoolExecutor | None = None
-        self._ground_pairs: list[tuple[int, np.ndarray, np.ndarray]] = []   # camera height
-        self._road_prev: tuple[np.ndarray, str] | None = None
-        self._road_mask: np.ndarray | None = None
-        self._ba_job: tuple[WindowJob, Future] | None = None
+        self.ba = LocalBA(cfg, self.K)
+        self.road = RoadTracks(camera)   # camera height: road corners, frame to frame
         if cfg.ba_window:
             self._kf_hooks.append(_local_ba)
 
@@ -126,7 +105,8 @@ class MonocularVO:
             pre = self.prepare(image) if prepared is None else prepared
             rec = self._process(image, float(timestamp), pre)
             if self.cfg.camera_height is not None:
-                self._track_road(image, pre, rec)
+                grey = pre.grey if pre.grey is not None else _to_gray(image)
+                self.road.add(grey, rec.status, len(self.records) - 1)
         self.records.append(rec)
         st = self.stats
         st.frames += 1
@@ -150,7 +130,7 @@ class MonocularVO:
         traj = Trajectory(np.array([r.timestamp for r in self.records]), poses)
         if self.cfg.camera_height is not None and len(traj):
             traj = metric_trajectory(traj, list(self.kfs.values()), self.map, self.camera,
-                                     self.cfg, self.stats, self._ground_pairs)
+                                     self.cfg, self.stats, self.road.pairs)
         return traj
 
     def snapshot(self) -> MapSnapshot:
@@ -160,92 +140,22 @@ class MonocularVO:
         scale = self.stats.metric_scale if self.cfg.camera_height is not None else 1.0
         return snapshot(self.kfs, self.map, self.records, self.camera.undistorted(), scale)
 
-    def _track_road(self, image: np.ndarray, pre: PreparedFrame, rec: FrameRecord) -> None:
-        """Road corners of the previous frame tracked into this one (for the camera-height
-        scale, triangulated at the end with the final poses)."""
-        grey = pre.grey if pre.grey is not None else _to_gray(image)
-        prev, self._road_prev = self._road_prev, (grey, rec.status)
-        if prev is None or prev[1] == "filled" or rec.status == "filled":
-            return
-        if self._road_mask is None or self._road_mask.shape != grey.shape[:2]:
-            self._road_mask = road_mask(grey.shape, self.camera.cx, self.camera.cy)
-        p0, p1 = track_ground(prev[0], grey, self._road_mask)
-        if len(p0):
-            self._ground_pairs.append((len(self.records) - 1, self.camera.undistort_points(p0),
-                                       self.camera.undistort_points(p1)))
-
     def finish_ba(self) -> None:
         """Wait for the background bundle adjustment, if one runs, and apply its result."""
-        if self._ba_job is not None:
-            job, fut = self._ba_job
-            self._ba_job = None
-            apply_window(job, fut.result(), self.map)
+        self.ba.finish(self.map)
 
     def close(self) -> None:
         """Finish background work and release its thread (``process`` may still be called)."""
-        self.finish_ba()
-        if self._ba_pool is not None:
-            self._ba_pool.shutdown()
-            self._ba_pool = None
+        self.ba.close(self.map)
 
     def window_ids(self, n: int) -> list[int]:
         """Ids of the last ``n`` keyframes of the current map (oldest first)."""
-        return [i for i in sorted(self.kfs) if i >= self._map_start][-n:]
+        return window_ids(self.kfs, self._map_start, n)
 
-    # ---- correspondences ------------------------------------------------------------------
     def prepare(self, image: np.ndarray) -> PreparedFrame:
         """The per-frame work that depends on the image only (grey image, features): safe to
         run ahead of :meth:`process` in another thread (see :func:`run_vo`)."""
-        if self.klt_mode:
-            return PreparedFrame(None, None, self.klt.prepare(image))
-        feats = self._extractor_here().extract(image)
-        pyr = self.refiner.prepare(image) if self.refiner is not None else None
-        return PreparedFrame(feats, self.camera.undistort_points(feats.xy), pyr)
-
-    def _extractor_here(self) -> FeatureExtractor:
-        """This thread's feature extractor (OpenCV detector objects are not shared between
-        threads; all are configured alike, so the features are the same)."""
-        ex = getattr(self._local, "extractor", None)
-        if ex is None:
-            ex = self._local.extractor = (self.extractor if threading.current_thread()
-                                          is threading.main_thread() else self._new_extractor())
-        return ex
-
-    def _new_extractor(self) -> FeatureExtractor:
-        cfg = self.cfg
-        return FeatureExtractor(cfg.features, cfg.n_features, (cfg.grid_rows, cfg.grid_cols),
-                                cfg.detect_scale_for(self.camera.width), cfg.orb_fast_threshold,
-                                cfg.orb_levels)
-
-    def _observe(self, pre: PreparedFrame) -> Observation:
-        """This frame's correspondences to the current keyframe (features computed once)."""
-        if self.klt_mode:
-            pyr = pre.grey
-            if self.kf is None or self._pyr is None or len(self._trk_raw) == 0:
-                return Observation.nothing(pyr=pyr)
-            tr = self.klt.track(self._pyr, pyr, self._trk_raw)
-            raw = tr.xy[tr.ok]
-            return Observation(None, None, np.arange(len(raw)), self._trk_kf[tr.ok],
-                               self.camera.undistort_points(raw), raw, len(self._trk_raw),
-                               int(tr.ok.sum()), pyr)
-        feats, feats_u, pyr = pre.feats, pre.feats_u, pre.grey
-        if self.kf is None or len(feats) == 0 or self.kf.desc is None:
-            return Observation.nothing(feats, feats_u, pyr)
-        m = self.matcher.match(feats.descriptors, self.kf.desc)
-        q, t = m.query_idx, m.train_idx
-        raw = feats.xy[q]
-        if pyr is not None and self._kf_pyr is not None and len(q):
-            # sub-pixel refinement: align each keyframe patch in this (full-size) image,
-            # starting at the matched keypoint, so the correspondence is patch-exact
-            tr = self.refiner.track(self._kf_pyr, pyr, self.kf.raw_xy[t], init=raw)
-            ok = tr.ok & (np.linalg.norm(tr.xy - raw, axis=1) < 2.5)
-            raw = np.where(ok[:, None], tr.xy, raw)
-            feats_u = feats_u.copy()
-            feats_u[q] = self.camera.undistort_points(raw)
-            feats = Features(feats.xy.copy(), feats.descriptors, feats.response)
-            feats.xy[q] = raw
-        return Observation(feats, feats_u, q, t, feats_u[q], raw, m.n_candidates,
-                           m.n_after_ratio, pyr, float(m.distance.max()) if len(m) else np.inf)
+        return self.frontend.prepare(image)
 
     # ---- main step --------------------------------------------------------------------------
     def _process(self, image: np.ndarray, ts: float, pre: PreparedFrame) -> FrameRecord:
@@ -254,7 +164,7 @@ class MonocularVO:
         # the correspondences need only the keyframe, not the map: they overlap the bundle
         # adjustment still running from the last keyframe, which is applied before the map is
         # used, so results are exactly those of running the BA in line
-        ob = self._observe(pre)
+        ob = self.frontend.observe(pre, self.kf)
         self.finish_ba()
         frame = len(self.records)
         nb, na = ob.n_before, ob.n_after
@@ -267,7 +177,7 @@ class MonocularVO:
         if len(ob.kf_i) < max(cfg.min_inliers, 8):
             return self._filled(ts, nb, na, ob, image)
         if not self.initialised:
-            return self._initialise(frame, ts, ob, image)
+            return initialise(self, frame, ts, ob, image)
         pids = kf.pids[ob.kf_i]
         has = self.map.valid(pids)
         pnp = solve_pnp(self.map.xyz[pids[has]], ob.p_cur[has], self.K,
@@ -287,13 +197,7 @@ class MonocularVO:
             T, n_seen = found
             good = ~has
             good[np.isin(ob.cur_idx, ob.extra_cur)] = False    # those now have a map point
-        if self.klt_mode and cfg.klt_epipolar_px > 0 and good.any():
-            # tracks without a map point: keep those consistent with the PnP pose's epipolar
-            # geometry to the keyframe (the mapped ones are checked by PnP itself)
-            u = np.flatnonzero(good)
-            err = epipolar_errors_px(T @ inv_T(kf.T_cw), kf.xy[ob.kf_i[u]], ob.p_cur[u],
-                                     self.K)
-            good[u[err > cfg.klt_epipolar_px]] = False
+        self.frontend.filter_unmapped(good, T, kf, ob, self.K)
         if pnp.ok:
             good[mapped_ok] = True                          # PnP inliers + not-yet-mapped
         sel = np.flatnonzero(good)
@@ -308,8 +212,7 @@ class MonocularVO:
         why = [enough and n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1),
                enough and n_seen < cfg.kf_min_points, par > self._kf_par_px,
                enough and frame - kf.frame >= cfg.kf_max_gap,
-               self.klt_mode and n_trk < (cfg.klt_min_tracks if enough
-                                          else cfg.klt_min_tracks // 2),
+               self.frontend.too_few_tracks(n_trk, enough),
                n_seen < cfg.kf_critical_points]
         self.stats.kf_reasons.append(why)
         make_kf = any(why)
@@ -317,8 +220,7 @@ class MonocularVO:
             new = self._new_keyframe(frame, T, ob, image, sel, kf)
             if new is not None:
                 return FrameRecord(new.id, np.eye(4), ts, "keyframe", n_seen, nb, na)
-        if self.klt_mode:
-            self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur[sel], ob.kf_i[sel]
+        self.frontend.keep(ob, sel)
         return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "tracked", n_seen, nb, na)
 
     def _search_by_projection(self, T: np.ndarray, ob: Observation, pids_in: np.ndarray,
@@ -402,16 +304,6 @@ class MonocularVO:
             return d / (t1 - t0), True
         return (d / (f1 - f0), False) if f1 > f0 else None
 
-    def _restart_baseline(self, frame: int, kf_frame: int) -> float | None:
-        """After a map restart: the distance between frames ``kf_frame`` and ``frame`` at the
-        speed before the loss (``None`` if there was no restart or no speed)."""
-        if self._restart_speed is None:
-            return None
-        v, in_time = self._restart_speed
-        dt = (self._frame_time(frame) - self._frame_time(kf_frame) if in_time
-              else float(frame - kf_frame))
-        return v * dt if np.isfinite(dt) and v * dt > 0 else None
-
     def _median_depth(self, kf: Keyframe) -> float:
         ok = self.map.valid(kf.pids)
         if not ok.any():
@@ -447,91 +339,6 @@ class MonocularVO:
 
     def _remember(self, frame: int, T: np.ndarray) -> None:
         self._last_T = (self._last_T + [(frame, self._frame_time(frame), T.copy())])[-2:]
-
-    def _initialise(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
-        cfg = self.cfg
-        kf = self.kf
-        nb, na = ob.n_before, ob.n_after
-        p_kf = kf.xy[ob.kf_i]
-        n_corr = len(ob.kf_i)
-        fading = (n_corr < 3 * cfg.min_inliers
-                  or (self.klt_mode and n_corr < cfg.klt_min_tracks))
-        rel = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
-                            cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers,
-                            self._init_par_px)
-        if rel.kind == "rotation" and fading and rel.parallax_px >= self._init_fading_px:
-            # the first keyframe is leaving the view with some parallax: start the map with
-            # it (if it triangulates) rather than restart and lose the motion so far
-            retry = relative_pose(p_kf, ob.p_cur, self.K, cfg.essential_method,
-                                  cfg.essential_threshold_px, cfg.essential_prob,
-                                  cfg.min_inliers, self._init_fading_px)
-            if retry.kind == "ok":
-                rel = retry
-        if rel.kind == "failed":
-            return self._filled(ts, nb, na, ob, image)
-        if rel.kind == "ok":
-            inl = rel.inliers
-            # triangulate in the keyframe's frame with a unit baseline, then fix the scale:
-            # median depth 10 units (or, after a reset, the depth the old map had)
-            T_rel = make_T(rel.R, rel.t)
-            X, ok = triangulate(np.eye(4), T_rel, p_kf[inl], ob.p_cur[inl], self.K,
-                                cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
-            if ok.sum() >= max(cfg.min_pnp_points, 40):
-                s = self._init_depth / max(float(np.median(X[ok, 2])), 1e-9)
-                base = self._restart_baseline(frame, kf.frame)
-                if base is not None:
-                    # a restarted map: its baseline is the distance the kart covered at the
-                    # speed it had before the loss (the old map's depth would give the new
-                    # scene's depth, 3x off where a near hedge replaced a far view)
-                    s = base
-                self._restart_speed = None
-                T_rel[:3, 3] *= s
-                T = T_rel @ kf.T_cw
-                Tw = inv_T(kf.T_cw)
-                Xw = (X[ok] * s) @ Tw[:3, :3].T + Tw[:3, 3]
-                sel = np.flatnonzero(inl)[ok]
-                ids = self.map.add(Xw, None if kf.desc is None else kf.desc[ob.kf_i[sel]])
-                kf.pids[ob.kf_i[sel]] = ids
-                self.initialised = True
-                if not self._last_T or self._last_T[-1][0] < kf.frame:
-                    self._remember(kf.frame, kf.T_cw)     # a velocity for the prediction
-                self._remember(frame, T)
-                new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(inl), kf)
-                if new is not None:
-                    self._resolve_pending()
-                    return FrameRecord(new.id, np.eye(4), ts, "keyframe", int(ok.sum()), nb, na)
-        # rotation only (or not yet enough parallax): keep the rotation, invent no translation
-        T = make_T(rel.R, np.zeros(3)) @ kf.T_cw
-        self._remember(frame, T)
-        status = "rotation" if rel.kind == "rotation" else "init"
-        if fading:
-            # the first keyframe is leaving the view: start again from this frame
-            self._pending.clear()
-            new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), None)
-            if new is not None:
-                return FrameRecord(new.id, np.eye(4), ts, status, rel.n_inliers, nb, na)
-        self._pending.append((frame, ob.kf_i.copy(), ob.p_cur.copy()))
-        if self.klt_mode:
-            # keep every track (a translating camera breaks the rotation-only model)
-            self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur, ob.kf_i
-        return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, status, rel.n_inliers, nb, na)
-
-    def _resolve_pending(self) -> None:
-        """Frames seen before the map existed: PnP against the first keyframe's points."""
-        for frame, kf_i, p_cur in self._pending:
-            rec = self.records[frame]
-            kf = self.kfs[rec.kf_id]
-            pids = kf.pids[kf_i]
-            has = self.map.valid(pids)
-            if has.sum() < self.cfg.min_pnp_points:
-                continue
-            pnp = solve_pnp(self.map.xyz[pids[has]], p_cur[has], self.K,
-                            threshold=self.cfg.pnp_threshold_px,
-                            min_inliers=self.cfg.min_pnp_points)
-            if pnp.ok:
-                rec.T_rel = pnp.T_cw @ inv_T(kf.T_cw)
-                rec.status = "tracked"
-        self._pending.clear()
 
     def _track_motion_model(self, frame: int,
                             ob: Observation) -> tuple[np.ndarray, int] | None:
@@ -580,8 +387,7 @@ class MonocularVO:
                 # the keyframe is still well in view: keep it (a keyframe from a pair without
                 # parallax triangulates nothing and starves the map)
                 self._remember(frame, T)
-                if self.klt_mode:
-                    self._pyr, self._trk_raw, self._trk_kf = ob.pyr, ob.raw_cur, ob.kf_i
+                self.frontend.keep(ob)
                 return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "rotation", rel.n_inliers,
                                    ob.n_before, ob.n_after)
         else:
@@ -618,109 +424,47 @@ class MonocularVO:
 
     def _new_keyframe(self, frame: int, T: np.ndarray, ob: Observation, image: np.ndarray,
                       sel: np.ndarray | None, prev: Keyframe | None) -> Keyframe | None:
-        """Make the current frame a keyframe; triangulate its unmapped matches with ``prev``.
+        """Make the current frame a keyframe; attach or triangulate the map points of its
+        correspondences to ``prev`` (:func:`vo.localmap.attach_points`).
 
         ``sel`` picks the correspondences (to ``prev``) that are kept.
         """
         cfg = self.cfg
         sel = np.zeros(0, dtype=np.int64) if sel is None else np.asarray(sel, dtype=np.int64)
-        deferred = False
-        if self.klt_mode:
-            keep_raw, keep_u = ob.raw_cur[sel], ob.p_cur[sel]
-            # new corners have no map point, so the BA does not need them: they are detected
-            # once it runs (unless the kept tracks alone are too few for a keyframe)
-            deferred = len(keep_raw) >= max(cfg.min_inliers, 8)
-            f_raw = np.zeros((0, 2)) if deferred else self._new_corners(image, keep_raw)
-            raw = np.vstack((keep_raw, f_raw))
-            xy = np.vstack((keep_u, self.camera.undistort_points(f_raw)))
-            desc = None
-            cur_idx = np.arange(len(sel))        # index in the new keyframe of each kept corr
-        else:
-            raw, xy, desc = ob.feats.xy, ob.feats_u, ob.feats.descriptors
-            cur_idx = ob.cur_idx[sel]
+        f = self.frontend.keyframe_features(ob, sel, image)
+        xy, desc, cur_idx = f.xy, f.desc, f.cur_idx
         if len(xy) < max(cfg.min_inliers, 8):
             return None
         pids = np.full(len(xy), -1, dtype=np.int64)
         if len(ob.extra_cur):
             pids[ob.extra_cur] = ob.extra_pid
         if prev is not None and len(sel):
-            kf_i, p_cur = ob.kf_i[sel], ob.p_cur[sel]
-            old = prev.pids[kf_i]
-            has = self.map.valid(old)
-            pids[cur_idx[has]] = old[has]
-            # found by projection: an older point, if the keyframe does not see it elsewhere
-            # and it reprojects onto the keyframe's feature too
-            linked = ~has & (pids[cur_idx] >= 0) & ~np.isin(pids[cur_idx], prev.pids)
-            if linked.any():
-                j = np.flatnonzero(linked)
-                e, z = reprojection_errors(prev.T_cw, self.map.xyz[pids[cur_idx[j]]],
-                                           prev.xy[kf_i[j]], self.K)
-                bad = j[(e > cfg.pnp_threshold_px) | (z <= 0)]
-                linked[bad] = False
-                pids[cur_idx[bad]] = -1
-            if linked.any():
-                prev.pids[kf_i[linked]] = pids[cur_idx[linked]]
-                has |= linked
-                self.stats.fused_points += int(linked.sum())
-            if self.initialised and (~has).any():
-                X, ok = triangulate(prev.T_cw, T, prev.xy[kf_i[~has]], p_cur[~has], self.K,
-                                    cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
-                if ok.any():
-                    j = np.flatnonzero(~has)[ok]
-                    ids = self.map.add(X[ok], None if desc is None else desc[cur_idx[j]])
-                    pids[cur_idx[j]] = ids
-                    prev.pids[kf_i[j]] = ids
+            attach_points(self.map, prev, T, pids, cur_idx, ob.kf_i[sel], ob.p_cur[sel], desc,
+                          self.K, cfg, self.stats, self.initialised)
         if desc is not None and self.map.desc is not None:
             m = pids >= 0
             self.map.desc[pids[m]] = desc[m]             # latest appearance of each point
-        kf = Keyframe(len(self.kfs), frame, T.copy(), xy, raw, desc, pids)
+        kf = Keyframe(len(self.kfs), frame, T.copy(), xy, f.raw, desc, pids)
         if prev is None:
             self._map_start = kf.id     # a new map: older keyframes share no points with it
         self.kfs[kf.id] = kf
         self.kf = kf
         self.stats.keyframes += 1
-        self._kf_pyr = ob.pyr
-        if self.klt_mode:
-            self._pyr = ob.pyr
-            self._trk_raw, self._trk_kf = raw.copy(), np.arange(len(raw))
+        self.frontend.on_keyframe(kf, ob)
         if self.initialised:
             for hook in self._kf_hooks:
                 hook(self, kf)
-        if deferred:
-            f_raw = self._new_corners(image, keep_raw)
-            kf.raw_xy = np.vstack((kf.raw_xy, f_raw))
-            kf.xy = np.vstack((kf.xy, self.camera.undistort_points(f_raw)))
-            kf.pids = np.concatenate((kf.pids, np.full(len(f_raw), -1, dtype=np.int64)))
-            self._trk_raw, self._trk_kf = kf.raw_xy.copy(), np.arange(len(kf.raw_xy))
+        self.frontend.finish_keyframe(kf, image, f)
         return kf
-
-    def _new_corners(self, image: np.ndarray, keep_raw: np.ndarray) -> np.ndarray:
-        """KLT seeds (raw pixels) away from the tracks kept, up to ``klt_features`` in all."""
-        want = self.cfg.klt_features - len(keep_raw)
-        if want <= 0:
-            return np.zeros((0, 2))
-        mask = occupancy_mask(image.shape, keep_raw, radius=max(4, self.klt.win[0] // 2))
-        return self.extractor.detect(image, mask, n=want).xy
 
 
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:
-    """Sliding-window bundle adjustment over the last ``ba_window`` keyframes: solved now, or
-    (``ba_async``) in the background while the next frame's correspondences are found
-    (:meth:`MonocularVO.finish_ba` applies it)."""
+    """Keyframe hook: the sliding-window bundle adjustment over the last ``ba_window``
+    keyframes (every ``ba_every``-th keyframe; see :class:`vo.localmap.LocalBA`)."""
     if vo.cfg.ba_every > 1 and kf.id % vo.cfg.ba_every:
         return
     vo.finish_ba()
-    ids = vo.window_ids(vo.cfg.ba_window)
-    job = build_window([vo.kfs[i] for i in ids if len(vo.kfs[i].xy)], vo.map, n_fixed=1)
-    if job is None:
-        return
-    args = (job, vo.K, vo.cfg.ba_iterations, vo.cfg.ba_huber_px, vo.cfg.ba_rel_tol)
-    if vo.cfg.ba_async:
-        if vo._ba_pool is None:
-            vo._ba_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kartvo-ba")
-        vo._ba_job = (job, vo._ba_pool.submit(solve_window, *args))
-    else:
-        apply_window(job, solve_window(*args), vo.map)
+    vo.ba.run([vo.kfs[i] for i in vo.window_ids(vo.cfg.ba_window)], vo.map)
 
 
 def run_vo(frames: Iterable, camera: PinholeCamera, config: VOConfig | None = None,
