@@ -17,6 +17,7 @@ from vo.camera import PinholeCamera
 from vo.sim.nuisances import FrameEffects, Nuisances, nuisance_preset, vibration
 from vo.sim.render import CameraRenderer
 from vo.sim.rig import CameraSpec, make_rig, rot_x, rot_y, rot_z
+from vo.sim.scene import with_frame_effects
 from vo.sim.track import Track, load_track
 from vo.sim.world import World, get_world
 
@@ -100,13 +101,5 @@ class LiveRig:
         n = self.nuisances
         R = T[:3, :3] if n.vibration > 0 else None
         img = r.render(T[:3, 3], float(body.yaw), R)
-        if n.glare > 0 or n.exposure > 0 or n.noise > 0 or n.motion_blur > 0:
-            cam = r.cam
-            dc = T[:3, :3].T @ self.world.sun
-            sun = None
-            if dc[2] > 1e-3:
-                sun = (cam.fx * dc[0] / dc[2] + cam.cx, cam.fy * dc[1] / dc[2] + cam.cy,
-                       float(dc[2]))
-            blur = self.speed * n.motion_blur * cam.fx / 1.5
-            img = self._effects[name].apply(img, int(tick), sun, blur)
-        return img
+        return with_frame_effects(img, self._effects[name], n, r.cam, T, self.world.sun,
+                                  self.speed, int(tick))

@@ -72,17 +72,8 @@ class Scene:
         T = self.camera_poses(name)[i]
         R = T[:3, :3] if self.nuisances.vibration > 0 else None
         img = r.render(T[:3, 3], float(self.drive.yaw[i]), R)
-        n = self.nuisances
-        if n.glare > 0 or n.exposure > 0 or n.noise > 0 or n.motion_blur > 0:
-            cam = r.cam
-            dc = T[:3, :3].T @ self.world.sun
-            sun = None
-            if dc[2] > 1e-3:
-                sun = (cam.fx * dc[0] / dc[2] + cam.cx, cam.fy * dc[1] / dc[2] + cam.cy,
-                       float(dc[2]))
-            blur = float(self.options.get("speed", 2.0)) * n.motion_blur * cam.fx / 1.5
-            img = self._effects[name].apply(img, i, sun, blur)
-        return img
+        return with_frame_effects(img, self._effects[name], self.nuisances, r.cam, T,
+                                  self.world.sun, float(self.options.get("speed", 2.0)), i)
 
     def lane_labels(self, i: int, name: str) -> tuple[list[float] | None, list[float] | None]:
         spec = self.spec(name)
@@ -134,3 +125,18 @@ def make_scene(track: str = "utrack", laps: float = 1, seed: int = 1, direction:
             "rig": {c.name: c.intrinsics_dict() for c in rig}}
     return Scene(track=tr, world=world, rig=rig, drive=drv, seed=seed, laps=laps, fps=float(fps),
                  nuisances=nz, options=opts)
+
+
+def with_frame_effects(img: np.ndarray, effects, nuisances, cam, T_wc: np.ndarray,
+                       sun_world: np.ndarray, speed: float, frame: int) -> np.ndarray:
+    """``img`` with the frame nuisances (glare towards the sun, exposure, noise, motion blur at
+    ``speed`` m/s) of frame ``frame``, for a camera with pose ``T_wc`` (camera-to-world)."""
+    n = nuisances
+    if not (n.glare > 0 or n.exposure > 0 or n.noise > 0 or n.motion_blur > 0):
+        return img
+    dc = T_wc[:3, :3].T @ sun_world
+    sun = None
+    if dc[2] > 1e-3:
+        sun = (cam.fx * dc[0] / dc[2] + cam.cx, cam.fy * dc[1] / dc[2] + cam.cy, float(dc[2]))
+    blur = speed * n.motion_blur * cam.fx / 1.5
+    return effects.apply(img, frame, sun, blur)
