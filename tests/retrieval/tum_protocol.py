@@ -41,7 +41,7 @@ def tum_recall(src, xy, desc, cfg: RetrievalConfig, split: int = 75) -> dict[str
     gm = GeoMap(cam, cfg, enc, np.arange(n), np.zeros(n), np.zeros((n, 3)),
                 np.full((n, 3, 3), np.nan), enc.encode_many(desc[:n]),
                 np.concatenate(xy[:n]).astype(np.float32), np.concatenate(desc[:n]), offs)
-    loc = MapLocaliser(gm, cam)
+    loc = MapLocaliser(gm, cam, cfg=cfg)   # the query-time settings under test (rerank ...)
     r1, r5 = [], []
     for q in range(split, len(xy)):
         res = loc.query(xy[q], desc[q], k=5)
