@@ -28,8 +28,22 @@ from lanefollow.files import (
     source_fps,
     write_json,
 )
-from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser, progress
-from vo.fileio import atomic_write_text, check_output_dir, check_output_file, check_plot_file
+from vo.cliutil import (
+    add_config_options,
+    add_overwrite_option,
+    apply_common,
+    config_from_args,
+    make_parser,
+    progress,
+)
+from vo.fileio import (
+    atomic_write_text,
+    check_output_dir,
+    check_output_file,
+    check_plot_file,
+    json_with,
+    starts_with,
+)
 
 log = logging.getLogger("lanefollow")
 
@@ -108,7 +122,8 @@ def cmd_detect(argv: list[str]) -> int:
     check_output_file(args.out, "-o", inputs=_inputs(args), overwrite=args.overwrite,
                       replaceable=_is_detections, kind="detections file")
     if args.annotate and Path(args.annotate).suffix.lower() in VIDEO_EXT:
-        check_output_file(args.annotate, "--annotate", inputs=_inputs(args))
+        check_output_file(args.annotate, "--annotate", inputs=_inputs(args),
+                          overwrite=args.overwrite, kind="video")
     elif args.annotate:
         check_output_dir(args.annotate, "--annotate", inputs=_inputs(args))
     cfg = _config(args)
@@ -147,12 +162,15 @@ def cmd_eval(argv: list[str]) -> int:
                    help=f"MAPD (px) up to which a detected line is correct (default "
                         f"{DEFAULT_THRESHOLD_PX:g})")
     p.add_argument("--json", help="also write the summary and per-image cells here")
+    add_overwrite_option(p)
     args = p.parse_args(argv)
     apply_common(args)
     if not (math.isfinite(args.threshold) and args.threshold > 0):
         raise LaneError(f"--threshold must be a positive number of pixels, got {args.threshold}")
     if args.json:
-        check_output_file(args.json, "--json", inputs=[args.labels, args.detections])
+        check_output_file(args.json, "--json", inputs=[args.labels, args.detections],
+                          overwrite=args.overwrite, replaceable=json_with("summary", "images"),
+                          kind="scores file")
     labels, _ = read_labels(args.labels)
     dets_list, _ = read_labels(args.detections)
     dets = {d["file"]: d for d in dets_list}
@@ -264,6 +282,9 @@ def sign_hint(corr: float, manual_sign: float) -> str:
             f"{'left' if manual_sign > 0 else 'right'}")
 
 
+STEER_CSV_HEAD = "index,derived,"  # how a --csv table of `lane steer` begins (steer_series)
+
+
 def plot_steer(series: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
     import matplotlib
 
@@ -304,6 +325,7 @@ def cmd_steer(argv: list[str]) -> int:
     _config_args(p)
     p.add_argument("--plot", help="figure (PNG) of derived vs manual vs ideal steer")
     p.add_argument("--csv", help="per-frame table")
+    add_overwrite_option(p)
     p.add_argument("--no-sides", action="store_true", help="centre camera only")
     p.add_argument("--manual-sign", type=float, default=1.0, choices=(1.0, -1.0),
                    help="multiply the recorded steer by this (-1 for a car whose log uses "
@@ -311,9 +333,10 @@ def cmd_steer(argv: list[str]) -> int:
     args = p.parse_args(argv)
     apply_common(args)
     if args.csv:
-        check_output_file(args.csv, "--csv", inputs=_inputs(args))
+        check_output_file(args.csv, "--csv", inputs=_inputs(args), overwrite=args.overwrite,
+                          replaceable=starts_with(STEER_CSV_HEAD), kind="steer table")
     if args.plot:
-        check_plot_file(args.plot, "--plot", inputs=_inputs(args))
+        check_plot_file(args.plot, "--plot", inputs=_inputs(args), overwrite=args.overwrite)
     cfg = _config(args)
     if args.source_type is not None:
         _items(args, cfg)  # validates the name

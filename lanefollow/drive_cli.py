@@ -7,7 +7,6 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
 import threading
 import time
@@ -16,23 +15,15 @@ from typing import Any
 
 from lanefollow import LaneError
 from lanefollow.config import preset_names
-from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser
+from vo.cliutil import (
+    add_config_options,
+    add_overwrite_option,
+    apply_common,
+    config_from_args,
+    make_parser,
+)
 
 log = logging.getLogger("lanefollow.drive")
-
-
-def _writable_file(p: str | None, what: str) -> Path | None:
-    if p is None:
-        return None
-    path = Path(p)
-    parent = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
-        raise LaneError(f"{what} must be a file, not a folder", path)
-    if not parent.is_dir():
-        raise LaneError(f"folder for the {what} does not exist", parent)
-    if not os.access(parent, os.W_OK):
-        raise LaneError(f"cannot write the {what} here", parent)
-    return path
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -68,6 +59,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--nuisances", default="default", help="none | default | harsh")
     g.add_argument("--report", default=None, help="report JSON (simulation)")
     g.add_argument("--plot", default=None, help="report plot PNG (simulation)")
+    add_overwrite_option(p)
     # the project's settings scheme: --preset (lane), --config FILE.toml ([drive], [lane]),
     # --set drive.halt_brake=0.8 / --set lane.canny_low=60 (bare keys mean [drive])
     add_config_options(p, "drive", presets=True, default_preset="kart",
@@ -94,9 +86,15 @@ def drive_main(argv: list[str]) -> int:
 def _sim(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
     from lanefollow.closedloop import SimOptions, parse_fault, plot_report, run_closed_loop
     from lanefollow.record import Recorder, check_output_dir
+    from vo.fileio import check_output_file, check_plot_file, json_with
 
-    report = _writable_file(args.report, "report")
-    plot = _writable_file(args.plot, "plot")
+    report = plot = None
+    if args.report:  # before the drive, not after it; never over a user's file
+        report = check_output_file(args.report, "--report", overwrite=args.overwrite,
+                                   replaceable=json_with("mae_deviation_cm", "steer_method"),
+                                   kind="drive report")
+    if args.plot:
+        plot = check_plot_file(args.plot, "--plot", overwrite=args.overwrite)
     if args.record:
         check_output_dir(Path(args.record))
     if args.width < 64 or args.height < 48:

@@ -3,26 +3,29 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from mapping import MapError
-from vo.cliutil import add_config_options, apply_common, config_from_args, make_parser
+from vo.cliutil import (
+    add_config_options,
+    add_overwrite_option,
+    apply_common,
+    config_from_args,
+    make_parser,
+)
+
+LOOPS_CSV_HEAD = "i,j,residual_before,residual_after,"  # how --loops-csv files begin
 
 
-def check_output_path(path: str | Path) -> Path:
-    """Fail before any work if ``path`` cannot be written (folder missing or read-only)."""
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if p.is_dir():
-        raise MapError("output path is a folder", p)
-    if not parent.is_dir():
-        raise MapError("the output folder does not exist", parent)
-    if not os.access(parent, os.W_OK):
-        raise MapError("the output folder is not writable", parent)
-    return p
+def _check_out(path: str, option: str, args, inputs, kind: str, replaceable) -> Path:
+    """Fail before any work if ``path`` cannot be written, is an input, or is an existing file
+    that is not an earlier output of this ``kind`` (unless --overwrite)."""
+    from vo.fileio import check_output_file
+
+    return check_output_file(path, option, inputs=inputs, overwrite=args.overwrite,
+                             replaceable=replaceable, kind=kind)
 
 
 def optimise_main(argv: list[str]) -> int:
@@ -41,17 +44,22 @@ def optimise_main(argv: list[str]) -> int:
                    help="batch Levenberg-Marquardt (default) or incremental ISAM2")
     p.add_argument("--save-graph", help="also write the graph with the optimised vertices (g2o)")
     p.add_argument("--loops-csv", help="write per-loop residuals and weights here (CSV)")
+    add_overwrite_option(p)
     add_config_options(p, "map")
     args = p.parse_args(argv)
     apply_common(args)
-    out = check_output_path(args.out)
-    for extra in (args.save_graph, args.loops_csv):
-        if extra:
-            check_output_path(extra)
-
     from mapping.g2o import read_g2o, write_g2o
     from mapping.posegraph import optimise
+    from vo.fileio import loads_as, starts_with
     from vo.trajectory import Trajectory
+
+    ins = [args.graph, *args.config]
+    out = _check_out(args.out, "-o", args, ins, "trajectory", loads_as(Trajectory.load))
+    if args.save_graph:
+        _check_out(args.save_graph, "--save-graph", args, ins, "g2o graph", loads_as(read_g2o))
+    if args.loops_csv:
+        _check_out(args.loops_csv, "--loops-csv", args, ins, "loops table",
+                   starts_with(LOOPS_CSV_HEAD))
 
     cfg = config_from_args(args, "map")
     g = read_g2o(args.graph)
@@ -78,8 +86,7 @@ def optimise_main(argv: list[str]) -> int:
 def write_loops_csv(path: str | Path, lr) -> Path:
     from vo.fileio import atomic_write_text
 
-    rows = ["i,j,residual_before,residual_after,rot_err_deg,trans_err,weight,downweighted,"
-            "rejected"]
+    rows = [LOOPS_CSV_HEAD + "rot_err_deg,trans_err,weight,downweighted,rejected"]
     for k in range(len(lr.edge)):
         rows.append(f"{int(lr.i[k])},{int(lr.j[k])},{lr.residual_before[k]:.4f},"
                     f"{lr.residual_after[k]:.4f},{lr.rot_err_deg[k]:.4f},{lr.trans_err[k]:.4f},"
@@ -106,6 +113,7 @@ def view_main(argv: list[str]) -> int:
                    "drawn too")
     p.add_argument("--export-ply", help="also write all trajectories as a PLY line set")
     p.add_argument("--renderer", choices=("auto", "open3d", "matplotlib"), default="auto")
+    add_overwrite_option(p)
     args = p.parse_args(argv)
     apply_common(args)
 
@@ -122,10 +130,14 @@ def view_main(argv: list[str]) -> int:
     out = args.out
     if out is None and not has_display():
         out = "kartvo-view.png"
+    from vo.fileio import check_plot_file, starts_with
+
+    ins = [*args.trajectories, args.points, args.gt]
     if out is not None:
-        check_output_path(out)
+        check_plot_file(out, "-o", inputs=ins, overwrite=args.overwrite)
     if args.export_ply:
-        check_output_path(args.export_ply)
+        _check_out(args.export_ply, "--export-ply", args, ins, "PLY line set",
+                   starts_with("ply\n", b"comment kartvo"))
     trajs = [Trajectory.load(t) for t in args.trajectories]
     labels = [Path(t).name for t in args.trajectories]
     pos = [t.positions for t in trajs]

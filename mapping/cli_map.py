@@ -11,7 +11,9 @@ import os
 from pathlib import Path
 
 from mapping import MapError
-from vo.cliutil import apply_common, make_parser, progress
+from vo.cliutil import add_overwrite_option, apply_common, make_parser, progress
+
+QUERY_CSV_HEAD = "query,rank,map_frame,distance,inliers,x,y,z"  # how `map query -o` begins
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +106,7 @@ def query_main(argv: list[str]) -> int:
     _source_kw(p)
     p.add_argument("-k", type=int, default=3, help="map frames per query (default 3)")
     p.add_argument("-o", "--out", required=True, help="results CSV")
+    add_overwrite_option(p)
     p.add_argument("--index", choices=("exact", "balltree", "faiss"), default=None,
                    help="index kind (default: the map's, exact)")
     p.add_argument("--rerank", choices=("position", "inliers", "view"), default=None,
@@ -115,9 +118,11 @@ def query_main(argv: list[str]) -> int:
     apply_common(args)
     if args.k < 1:
         raise MapError(f"-k must be at least 1, got {args.k}")
-    out = Path(args.out)
-    if out.is_dir():
-        raise MapError("output is a folder; give a CSV file name", out)
+    from vo.fileio import check_output_file, starts_with
+
+    out = check_output_file(args.out, "-o", inputs=[args.mapdir, args.source],
+                            overwrite=args.overwrite, replaceable=starts_with(QUERY_CSV_HEAD),
+                            kind="query table")
     from retrieval.localise import MapLocaliser
     from retrieval.mapfile import load_map
     from vo.features import FeatureExtractor
@@ -139,7 +144,7 @@ def query_main(argv: list[str]) -> int:
     fx = FeatureExtractor(gm.config.features, n_features=gm.config.n_features)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["query", "rank", "map_frame", "distance", "inliers", "x", "y", "z"])
+    w.writerow(QUERY_CSV_HEAD.split(","))
     n, n_loc = 0, 0
     for fr in progress(iter(src), total=len(src), desc="query"):
         h, wd = fr.image.shape[:2]

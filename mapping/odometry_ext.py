@@ -44,9 +44,10 @@ class LoopClosureExtension:
             if not parent.is_dir() or not os.access(parent, os.W_OK):
                 raise MapError("cannot create or write the --save-graph folder", d)
         if args.loop_plot:
-            p = Path(args.loop_plot).parent
-            if not p.is_dir():
-                raise MapError("the folder of --loop-plot does not exist", p)
+            from vo.fileio import check_plot_file
+
+            check_plot_file(args.loop_plot, "--loop-plot", inputs=[args.source],
+                            overwrite=getattr(args, "overwrite", False))
         _map_config(args)          # [map] settings from --config / --set: bad ones fail now
 
     def configure(self, args: argparse.Namespace, cfg):

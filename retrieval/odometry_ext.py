@@ -73,6 +73,14 @@ class MapScaleExtension:
         if args.map_window < 5:
             raise RetrievalError(f"--map-window must be at least 5, got {args.map_window}")
         self.gm = load_map(args.map)     # refuses a corrupt, tampered or old map before the VO
+        from vo.fileio import check_output_file, check_plot_file, json_with
+
+        out = Path(args.out)             # the two files written next to -o, checked before too
+        check_output_file(out.with_suffix(".scale.json"), "-o", inputs=[args.source, args.map],
+                          overwrite=args.overwrite, kind="scale report",
+                          replaceable=json_with(format="kartvo-map-scale/1"))
+        check_plot_file(out.with_suffix(".scale.png"), "-o", inputs=[args.source, args.map],
+                        overwrite=args.overwrite)
 
     def configure(self, args: argparse.Namespace, cfg: Any) -> Any:
         return cfg

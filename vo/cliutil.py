@@ -35,6 +35,14 @@ def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return p
 
 
+def add_overwrite_option(p: argparse.ArgumentParser) -> None:
+    """``--overwrite`` for a command whose output files may already exist. Without it an
+    existing file is replaced only when it is recognisably an earlier output of the same kind
+    (see :func:`vo.fileio.check_output_file`); a user's other files never are."""
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files even if kartvo did not write them")
+
+
 def apply_common(args: argparse.Namespace) -> None:
     """Set the log level and progress-bar switch from ``--quiet`` / ``--verbose``."""
     global _QUIET

@@ -184,17 +184,61 @@ def loads_as(loader: Callable[[Path], Any]) -> Callable[[Path], bool]:
     return test
 
 
+def _head(p: Path, n: int = 4096) -> bytes:
+    try:
+        with open(p, "rb") as f:
+            return f.read(n)
+    except OSError:
+        return b""
+
+
+def starts_with(prefix: str | bytes, mark: str | bytes = b"") -> Callable[[Path], bool]:
+    """A ``replaceable`` test for :func:`check_output_file`: the existing file begins with
+    ``prefix`` (a header kartvo writes, e.g. a CSV's column names) and, if given, holds
+    ``mark`` in its first 4 KiB."""
+    pre = prefix.encode() if isinstance(prefix, str) else prefix
+    mk = mark.encode() if isinstance(mark, str) else mark
+
+    def test(p: Path) -> bool:
+        head = _head(p)
+        return head.startswith(pre) and mk in head
+
+    return test
+
+
+def json_with(*keys: str, format: str | None = None) -> Callable[[Path], bool]:
+    """A ``replaceable`` test: the existing file is a JSON object with all ``keys`` (and, if
+    given, ``"format": format``), i.e. a report of the kind the command writes."""
+    def test(p: Path) -> bool:
+        try:
+            d = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return False
+        return (isinstance(d, dict) and all(k in d for k in keys)
+                and (format is None or d.get("format") == format))
+
+    return test
+
+
+def is_matplotlib_figure(p: Path) -> bool:
+    """True if ``p`` is a figure matplotlib wrote (its PNG/PDF/SVG/PS metadata names it): an
+    earlier plot, never a user's photo or drawing."""
+    return b"matplotlib" in _head(p, 8192).lower()
+
+
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff",
                  ".webp")  # what matplotlib's Agg backend writes
 
 
 def check_plot_file(path: str | Path, option: str = "--plot", *,
-                    inputs: Iterable[str | Path | None] = ()) -> Path:
+                    inputs: Iterable[str | Path | None] = (), overwrite: bool = False) -> Path:
     """:func:`check_output_file` for a figure, and its name must say a format matplotlib
-    writes (else savefig fails only after the work is done)."""
+    writes (else savefig fails only after the work is done). An existing file is replaced
+    only if it is a matplotlib figure (an earlier plot) or ``overwrite`` is true."""
     from vo.errors import VOError
 
-    p = check_output_file(path, option, inputs=inputs)
+    p = check_output_file(path, option, inputs=inputs, overwrite=overwrite,
+                          replaceable=is_matplotlib_figure, kind="figure")
     if p.suffix.lower() not in PLOT_SUFFIXES:
         raise VOError(f"{option} needs a figure file name ending in "
                       f"{', '.join(PLOT_SUFFIXES[:3])} ...", p)

@@ -51,6 +51,10 @@ def merge(*parts: Mapping[str, Content]) -> dict[str, Content]:
 
 CAM = {"cam.json": b.intrinsics()}
 GOOD_TUM = {"gt.txt": b.tum_text()}
+USER_PNG = {"mine.png": b.png(9)}                 # a user's files beside an output
+USER_JSON = {"mine.json": '{"mine": true}'}
+USER_CSV = {"mine.csv": "a,b\n1,2\n"}
+EVAL_FILES = merge(GOOD_TUM, {"est.txt": b.tum_text()})
 
 # ---- images ---------------------------------------------------------------------------------
 # the problem named for each kind of bad image
@@ -93,6 +97,11 @@ case("ok-lane-detect-rerun-over-own-output", "lane detect {d}/one.png -o {d}/det
      {"one.png": b.png(), "det.json": json.dumps({"format": "kartvo-lane-labels/1",
                                                   "detector": "kartvo lane detect (preset kart)",
                                                   "images": []})}, rc=0, replaces=("det.json",))
+case("ok-eval-json-rerun-over-own-output", "eval {d}/gt.txt {d}/est.txt -q --json {d}/r.json",
+     merge(EVAL_FILES, {"r.json": '{"gt": "gt.txt", "est": "est.txt", "ate": {}}'}), rc=0,
+     replaces=("r.json",))
+case("ok-eval-json-overwrite-user-json", "eval {d}/gt.txt {d}/est.txt -q --json {d}/mine.json "
+     "--overwrite", merge(EVAL_FILES, USER_JSON), rc=0, replaces=("mine.json",))
 case("ok-lane-detect-overwrite-user-json", "lane detect {d}/one.png -o {d}/mine.json -q "
      "--overwrite", {"one.png": b.png(), "mine.json": '{"mine": true}'}, rc=0,
      replaces=("mine.json",))
@@ -437,7 +446,6 @@ for aid, (extra, why) in {
     case(f"arg-odometry-{aid}", f"{ODO} {extra}", ODO_FILES, why)
 case("arg-odometry-no-out", "odometry {d}/imgs --calib {d}/cam.json", ODO_FILES, "-o")
 case("arg-odometry-missing-source", "odometry {d}/nope -o {d}/t.txt", {}, "nope", "no such")
-EVAL_FILES = merge(GOOD_TUM, {"est.txt": b.tum_text()})
 for aid, (extra, why) in {"align-bad": ("--align affine", "--align"),
                           "delta-zero": ("--delta 0", "delta"),
                           "delta-neg": ("--delta -2", "delta"),
@@ -555,6 +563,27 @@ case("out-lane-steer-csv-over-controls", "lane steer {d}/rec --csv {d}/rec/contr
 case("out-eval-json-over-gt", "eval {d}/gt.txt {d}/est.txt --json {d}/gt.txt", EVAL_FILES,
      "gt.txt")
 case("out-compare-into-source", "compare {d}/seq -o {d}/seq", SEQ, "seq")
+# side outputs (--plot, --json, --csv, --report ...) replace only an earlier output of their
+# kind (a matplotlib figure, a report with the command's keys, a table with its header);
+# a user's file of the same name needs --overwrite
+for sid, (argv, files, name) in {
+    "odometry-plot": ("odometry {d}/seq -o {d}/t.txt --plot {d}/mine.png", merge(SEQ, USER_PNG),
+                      "mine.png"),
+    "eval-json": ("eval {d}/gt.txt {d}/est.txt --json {d}/mine.json",
+                  merge(EVAL_FILES, USER_JSON), "mine.json"),
+    "config-show": ("config show -o {d}/mine.toml", {"mine.toml": "[vo]\nratio = 0.8\n"},
+                    "mine.toml"),
+    "lane-eval-json": ("lane eval {d}/lab/labels.json {d}/lab/labels.json --json {d}/mine.json",
+                       merge(LAB(), USER_JSON), "mine.json"),
+    "lane-steer-csv": ("lane steer {d}/rec --csv {d}/mine.csv", merge(b.recording(), USER_CSV),
+                       "mine.csv"),
+    "lane-steer-plot": ("lane steer {d}/rec --plot {d}/mine.png",
+                        merge(b.recording(), USER_PNG), "mine.png"),
+    "lane-annotate-video": ("lane detect {d}/one.png -o {d}/det.json --annotate {d}/mine.mp4",
+                            {"one.png": b.png(), "mine.mp4": b"\x00\x00\x00\x18ftypmp42"},
+                            "mine.mp4"),
+}.items():
+    case(f"out-{sid}-over-user-file", argv, files, name, "--overwrite")
 case("out-sim-over-user-folder", "sim render --frames 2 -o {d}/outdir", OUT_DIR, "outdir")
 
 # ---- commands of other packages (skipped until their module exists) ---------------------------
@@ -584,6 +613,25 @@ case("out-view-parent-missing", "view {d}/gt.txt -o {d}/nodir/v.png", GOOD_TUM, 
      needs="mapping.cli_graph")
 case("view-points-bad", "view {d}/gt.txt --points {d}/p.ply -o {d}/v.png",
      merge(GOOD_TUM, {"p.ply": "not a ply\n"}), "p.ply", needs="mapping.cli_graph")
+for sid, (argv, files, name) in {
+    "optimise": ("optimise {d}/g.g2o -o {d}/mine.txt", {"g.g2o": G2O, "mine.txt": "my notes\n"},
+                 "mine.txt"),
+    "optimise-loops-csv": ("optimise {d}/g.g2o -o {d}/t.txt --loops-csv {d}/mine.csv",
+                           merge({"g.g2o": G2O}, USER_CSV), "mine.csv"),
+    "optimise-save-graph": ("optimise {d}/g.g2o -o {d}/t.txt --save-graph {d}/mine.g2o",
+                            {"g.g2o": G2O, "mine.g2o": "my graph notes\n"}, "mine.g2o"),
+    "view": ("view {d}/gt.txt -o {d}/mine.png", merge(GOOD_TUM, USER_PNG), "mine.png"),
+    "view-ply": ("view {d}/gt.txt -o {d}/v.png --export-ply {d}/mine.ply",
+                 merge(GOOD_TUM, {"mine.ply": "ply\nformat ascii 1.0\nelement vertex 0\n"}),
+                 "mine.ply"),
+    "map-query": ("map query {d}/map {d}/seq -o {d}/mine.csv", merge(SEQ, USER_CSV),
+                  "mine.csv"),
+    "drive-report": ("drive --sim --report {d}/mine.json", USER_JSON, "mine.json"),
+    "drive-plot": ("drive --sim --plot {d}/mine.png", USER_PNG, "mine.png"),
+}.items():
+    case(f"out-{sid}-over-user-file", argv, files, name, "--overwrite",
+         needs="mapping.cli_graph" if not sid.startswith("drive") else "lanefollow.drive_cli",
+         timeout=30)
 for cid, (extra, files, why) in {
     "toml-syntax": ("--config {d}/c.toml", {"c.toml": "[vo\nratio = 1\n"}, "c.toml"),
     "toml-unknown-section": ("--config {d}/c.toml", {"c.toml": "[nosuch]\nx = 1\n"}, "nosuch"),

@@ -7,7 +7,15 @@ from pathlib import Path
 import pytest
 
 from vo.errors import VOError
-from vo.fileio import check_output_dir, check_output_file, check_plot_file, loads_as
+from vo.fileio import (
+    check_output_dir,
+    check_output_file,
+    check_plot_file,
+    is_matplotlib_figure,
+    json_with,
+    loads_as,
+    starts_with,
+)
 from vo.trajectory import Trajectory
 
 
@@ -52,7 +60,43 @@ def test_overwrite_only_for_own_outputs(tmp_path: Path) -> None:
         check_output_file(mine, overwrite=False, replaceable=own, kind="trajectory")
     check_output_file(mine, overwrite=True, replaceable=own)
     check_output_file(traj, overwrite=False, replaceable=own)
-    check_output_file(mine)  # a command without --overwrite (plots, tables) replaces files
+    check_output_file(mine)  # overwrite=None: no such rule (every command passes its flag)
+
+
+def test_side_outputs_replace_only_their_own_kind(tmp_path: Path) -> None:
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    for ext in ("png", "pdf", "svg"):
+        fig = plt.figure()
+        fig.savefig(tmp_path / f"plot.{ext}")
+        plt.close(fig)
+        assert is_matplotlib_figure(tmp_path / f"plot.{ext}")
+        check_plot_file(tmp_path / f"plot.{ext}")              # an earlier plot: replaced
+    cv2.imwrite(str(tmp_path / "photo.png"), np.full((8, 8, 3), 90, np.uint8))
+    assert not is_matplotlib_figure(tmp_path / "photo.png")
+    with pytest.raises(VOError, match="--overwrite"):
+        check_plot_file(tmp_path / "photo.png")
+    check_plot_file(tmp_path / "photo.png", overwrite=True)
+
+    (tmp_path / "r.json").write_text('{"gt": "a", "est": "b", "ate": {}}')
+    (tmp_path / "u.json").write_text('{"gt": "a"}')
+    (tmp_path / "l.json").write_text('["gt", "est", "ate"]')
+    rep = json_with("gt", "est", "ate")
+    assert rep(tmp_path / "r.json") and not rep(tmp_path / "u.json")
+    assert not rep(tmp_path / "l.json") and not rep(tmp_path / "missing.json")
+    assert json_with(format="kartvo-x/1")(tmp_path / "r.json") is False
+
+    (tmp_path / "t.csv").write_text("index,derived,manual\n0,0.1,0.2\n")
+    (tmp_path / "p.ply").write_bytes(b"ply\nformat ascii 1.0\ncomment kartvo\n")
+    assert starts_with("index,derived,")(tmp_path / "t.csv")
+    assert not starts_with("i,j,")(tmp_path / "t.csv")
+    assert starts_with("ply\n", b"comment kartvo")(tmp_path / "p.ply")
+    assert not starts_with("ply\n", b"comment kartvo")(tmp_path / "t.csv")
 
 
 def test_output_dir_and_plot_rules(tmp_path: Path) -> None:

@@ -149,7 +149,7 @@ def test_cli_bad_graph_one_line_no_traceback(tmp_path: Path):
     r = subprocess.run([str(KARTVO), "optimise", str(tmp_path / "none.g2o"), "-o",
                         str(tmp_path / "no" / "o.txt")], capture_output=True, text=True,
                        timeout=120)
-    assert r.returncode == 2 and "output folder does not exist" in r.stderr
+    assert r.returncode == 2 and "does not exist" in r.stderr
 
 
 @settings(max_examples=60, deadline=None)

@@ -12,8 +12,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vo.cliutil import add_config_options, apply_common, make_parser, settings_from_args
+from vo.cliutil import (
+    add_config_options,
+    add_overwrite_option,
+    apply_common,
+    make_parser,
+    settings_from_args,
+)
 from vo.errors import VOError
+
+SETTINGS_HEAD = "# kartvo settings"  # first line of every file `config show -o` writes
 
 USAGE = """usage: kartvo config show [--preset P] [--config FILE.toml] [--set SECTION.KEY=VALUE]
                           [--section NAME] [-o OUT.toml]
@@ -32,15 +40,18 @@ def _show(argv: list[str]) -> int:
     p.add_argument("--section", action="append", default=[], metavar="NAME",
                    help=f"only this section (repeatable): {', '.join(S.section_targets())}")
     p.add_argument("-o", "--out", help="write the TOML here instead of printing it")
+    add_overwrite_option(p)
     args = p.parse_args(argv)
     apply_common(args)
     if args.out is not None:
-        from vo.fileio import check_output_file
+        from vo.fileio import check_output_file, starts_with
 
         # a folder, a missing parent, or one of the config files read: an error before work
         check_output_file(args.out, "-o", inputs=[*args.config,
                                                   args.preset if args.preset and
-                                                  Path(args.preset).suffix else None])
+                                                  Path(args.preset).suffix else None],
+                          overwrite=args.overwrite, replaceable=starts_with(SETTINGS_HEAD),
+                          kind="settings file")
     targets = S.section_targets()
     for name in args.section:
         S.section_class(name)          # unknown names are an error
@@ -53,7 +64,7 @@ def _show(argv: list[str]) -> int:
             missing.append(name)
         else:
             configs[name] = st.build(name)
-    head = ["# kartvo settings: defaults"
+    head = [SETTINGS_HEAD + ": defaults"
             + (f" < preset {args.preset}" if args.preset else "")
             + "".join(f" < {c}" for c in args.config)
             + (" < --set" if args.set else "")]

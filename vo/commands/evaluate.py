@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from vo.cliutil import apply_common, make_parser
+from vo.cliutil import add_overwrite_option, apply_common, make_parser
 from vo.errors import VOError
 
 
@@ -47,11 +47,12 @@ def main(argv: list[str]) -> int:
     p.add_argument("--gt-times", help="times.txt for a KITTI ground-truth file")
     p.add_argument("--est-times", help="times.txt for a KITTI estimate file")
     p.add_argument("--json", help="also write the results as JSON here")
+    add_overwrite_option(p)
     args = p.parse_args(argv)
     apply_common(args)
 
     from vo.evaluate import evaluate
-    from vo.fileio import atomic_write_json, check_output_file
+    from vo.fileio import atomic_write_json, check_output_file, json_with
 
     if args.delta < 1:
         raise VOError(f"--delta must be at least 1 frame, got {args.delta}")
@@ -59,7 +60,9 @@ def main(argv: list[str]) -> int:
         raise VOError(f"--max-dt must be a positive number of seconds, got {args.max_dt}")
     if args.json:
         check_output_file(args.json, "--json", inputs=[args.gt, args.est, args.gt_times,
-                                                       args.est_times])
+                                                       args.est_times],
+                          overwrite=args.overwrite, replaceable=json_with("gt", "est", "ate"),
+                          kind="results file")
     gt, gt_timed = _load(args.gt, args.gt_times)
     est, est_timed = _load(args.est, args.est_times)
     if args.delta >= min(len(gt), len(est)):

@@ -136,7 +136,7 @@ def check_outputs(args: argparse.Namespace) -> None:
     check_output_file(args.out, "-o", inputs=inputs, overwrite=args.overwrite,
                       replaceable=loads_as(Trajectory.load), kind="trajectory")
     if args.plot:
-        check_plot_file(args.plot, "--plot", inputs=inputs)
+        check_plot_file(args.plot, "--plot", inputs=inputs, overwrite=args.overwrite)
 
 
 def frames_of(src: FrameSource, max_frames: int | None) -> tuple[Iterator[Frame], int]:
@@ -158,7 +158,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--ratio", type=float, help="Lowe ratio (default 0.7, range 0.5-0.95)")
     p.add_argument("--plot", help="write a top-view plot of the trajectory here (PNG)")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing -o file that is not a trajectory")
+                   help="replace an existing -o file that is not a trajectory (and a "
+                        "--plot file that is not a figure kartvo drew)")
     extensions = load_extensions()
     for ext in extensions:
         ext.add_arguments(p)
