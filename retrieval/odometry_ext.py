@@ -82,6 +82,15 @@ class MapScaleExtension:
         check_plot_file(out.with_suffix(".scale.png"), "-o", inputs=[args.source, args.map],
                         overwrite=args.overwrite)
 
+    def check_source(self, args: argparse.Namespace, source: Any) -> None:
+        """A map from images of another size cannot localise these frames: say so before
+        the VO runs (the localiser would refuse only after it)."""
+        cam, mc = source.camera, self.gm.camera
+        if cam.width and mc.width and (cam.width, cam.height) != (mc.width, mc.height):
+            raise RetrievalError(f"images are {cam.width}x{cam.height}, but the map {args.map} "
+                                 f"was built from {mc.width}x{mc.height} images (another camera "
+                                 "or resolution)", args.source)
+
     def configure(self, args: argparse.Namespace, cfg: Any) -> Any:
         return cfg
 

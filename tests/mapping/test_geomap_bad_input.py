@@ -101,6 +101,35 @@ def test_query_image_of_another_size(built: Path, tmp_path: Path, capsys) -> Non
     assert not (tmp_path / "q.csv").exists()
 
 
+def test_odometry_map_of_another_camera_fails_before_the_vo(built: Path, tmp_path: Path,
+                                                             capsys, monkeypatch) -> None:  # noqa: F811
+    """`odometry --map` with images of another size: one line before the VO runs, not after."""
+    import cv2
+    import numpy as np
+
+    import vo.odometry
+
+    folder = tmp_path / "other"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"{i:06d}.png"),
+                    np.random.default_rng(i).integers(0, 255, (240, 424), np.uint8))
+    from vo.camera import PinholeCamera, save_json
+
+    save_json(PinholeCamera(280.0, 280.0, 211.5, 119.5, 424, 240), folder / "intrinsics.json")
+
+    def no_vo(*a, **k):
+        raise AssertionError("the VO ran before the map's image size was checked")
+
+    monkeypatch.setattr(vo.odometry, "run_vo", no_vo)
+    out = tmp_path / "t.txt"
+    assert kartvo(["odometry", str(folder), "--map", str(built), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kartvo: error:") and len(err.strip().splitlines()) == 1, err
+    assert "424x240" in err and "100x80" in err and "other" in err, err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("args,msg", [
     (["--workers", "0"], "--workers must be at least 1"),
     (["--vocab-size", "1"], "vocabulary size"),

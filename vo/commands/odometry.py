@@ -67,6 +67,9 @@ class OdometryExtension(Protocol):
 
     def check(self, args: argparse.Namespace) -> None: ...
 
+    # optional: ``check_source(args, source)`` - checks that need the opened source (its
+    # camera, its length); called before the VO run, like ``check``
+
     def configure(self, args: argparse.Namespace, cfg: VOConfig) -> VOConfig: ...
 
     def apply(self, run: OdometryRun) -> OdometryRun: ...
@@ -177,6 +180,9 @@ def main(argv: list[str]) -> int:
     for ext in active:
         cfg = ext.configure(args, cfg)
     src = open_from_args(args)
+    for ext in active:
+        if hasattr(ext, "check_source"):
+            ext.check_source(args, src)   # e.g. a map built from another camera: now, not later
     frames, n = frames_of(src, cfg.max_frames)
     res = run_vo(frames, src.camera, cfg,
                  progress=lambda it: progress(it, total=n, desc="odometry"))
