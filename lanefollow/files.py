@@ -18,7 +18,7 @@ from lanefollow import LaneError
 from lanefollow.boundaries import LaneBoundaries
 from lanefollow.evaluate import LABELS_FORMAT, load_labels
 from vo.errors import KartvoError
-from vo.fileio import atomic_imwrite, atomic_write_json
+from vo.fileio import atomic_imwrite, atomic_write_json, read_user_text
 
 log = logging.getLogger(__name__)
 
@@ -85,17 +85,8 @@ def read_labels(path: str | Path, check_files: bool = False) -> tuple[list[dict[
     objects with a ``file``; with ``check_files`` every image it names must exist. Anything
     else raises :class:`LaneError` naming the file, the entry and the problem."""
     p = Path(path)
-    try:
-        text = p.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise LaneError("no such file", p) from None
-    except IsADirectoryError:
-        raise LaneError("is a folder, expected a lane labels JSON file", p) from None
-    except OSError as e:
-        raise LaneError(f"cannot read: {e.strerror or e}", p) from None
-    except UnicodeDecodeError:
-        raise LaneError(f"not {LABELS_FORMAT} lane labels (binary data, not JSON text)",
-                        p) from None
+    text = read_user_text(p, "lane labels file", LaneError,
+                          expected=f"; expected {LABELS_FORMAT} JSON")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:

@@ -127,16 +127,9 @@ def load_camera(path: str | Path, size: tuple[int, int] | None = None) -> Pinhol
 
 
 def _read_text(p: Path) -> str:
-    try:
-        return p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise VOError("calibration file not found", p) from None
-    except IsADirectoryError:
-        raise VOError("is a folder, expected a calibration file", p) from None
-    except UnicodeDecodeError:
-        raise VOError("calibration file is not UTF-8 text", p) from None
-    except OSError as e:
-        raise VOError(f"cannot read calibration file: {e.strerror or e}", p) from None
+    from vo.fileio import read_user_text
+
+    return read_user_text(p, "calibration file")
 
 
 def _looks_like_yaml(text: str) -> bool:

@@ -67,6 +67,52 @@ def atomic_imwrite(path: str | Path, image: np.ndarray, params: list[int] | None
     return _atomic(path, w, suffix=ext)
 
 
+# ---- a user's text file, read with a one-line error -----------------------------------------
+
+def _binary_kind(data: bytes, e: UnicodeDecodeError) -> str:
+    head = data[:16]
+    if head.startswith((b"\x89PNG", b"\xff\xd8", b"BM", b"GIF8", b"II*", b"MM\x00*")):
+        return "an image"
+    return "binary data, not UTF-8 text" if b"\x00" in head else f"not UTF-8 text at byte {e.start}"
+
+
+def read_error(e: BaseException) -> str:
+    """What went wrong reading a file, in words (for a one-line error)."""
+    if isinstance(e, UnicodeDecodeError):
+        return "not a text file (binary data, or not UTF-8)"
+    if isinstance(e, IsADirectoryError):
+        return "is a folder, expected a file"
+    if isinstance(e, FileNotFoundError):
+        return "file not found"
+    if isinstance(e, OSError):
+        return str(e.strerror or e)
+    return f"{e.__class__.__name__}: {e}"[:120]
+
+
+def read_user_text(path: str | Path, kind: str, error: type[Exception] | None = None,
+                   expected: str = "") -> str:
+    """The UTF-8 text of a file the user gave, or one :class:`vo.errors.KartvoError` (``error``,
+    default :class:`vo.errors.VOError`) naming the file and the problem: missing, a folder,
+    binary or not UTF-8 (an image given where text belongs is named as one), unreadable.
+    ``kind`` names the file in the message ("calibration file"); ``expected`` is appended to
+    the not-text message (e.g. "; expected TUM or KITTI text")."""
+    from vo.errors import VOError
+
+    err = error or VOError
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+        return data.decode("utf-8")
+    except FileNotFoundError:
+        raise err(f"{kind} not found", p) from None
+    except IsADirectoryError:
+        raise err(f"is a folder, expected a {kind}", p) from None
+    except UnicodeDecodeError as e:
+        raise err(f"not a {kind} ({_binary_kind(data, e)}){expected}", p) from None
+    except OSError as e:
+        raise err(f"cannot read the {kind}: {e.strerror or e.__class__.__name__}", p) from None
+
+
 # ---- output paths, checked before any long work starts --------------------------------------
 
 def _resolved(p: str | Path) -> Path:

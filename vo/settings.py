@@ -295,17 +295,10 @@ def parse_text(text: str) -> Any:
 
 def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file as a dict; a one-line :class:`VOError` naming the file otherwise."""
+    from vo.fileio import read_user_text
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise VOError("config file not found", p) from None
-    except IsADirectoryError:
-        raise VOError("is a folder, expected a TOML config file", p) from None
-    except UnicodeDecodeError:
-        raise VOError("not a text file (expected a TOML config file)", p) from None
-    except OSError as e:
-        raise VOError(f"cannot read config: {e.strerror or e.__class__.__name__}", p) from None
+    text = read_user_text(p, "TOML config file")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

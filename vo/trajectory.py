@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vo.errors import VOError
-from vo.fileio import atomic_write_text
+from vo.fileio import atomic_write_text, read_user_text
 
 # KITTI files print rotations to ~7 digits; anything further from orthonormal is not a pose.
 ROTATION_TOLERANCE = 1e-3
@@ -200,21 +200,8 @@ def detect_format(path: str | Path) -> str:
 
 
 def _read_lines(path: str | Path) -> list[str]:
-    p = Path(path)
-    try:
-        return p.read_text(encoding="utf-8", errors="strict").splitlines()
-    except FileNotFoundError:
-        raise VOError("file not found", p) from None
-    except IsADirectoryError:
-        raise VOError("is a folder, expected a trajectory file", p) from None
-    except UnicodeDecodeError as e:
-        head = p.read_bytes()[:16]
-        kind = ("an image" if head.startswith((b"\x89PNG", b"\xff\xd8", b"BM", b"GIF8", b"II*",
-                                              b"MM\x00*")) else "binary data"
-                if b"\x00" in head else f"not UTF-8 text (byte {e.start})")
-        raise VOError(f"not a trajectory file ({kind}); expected TUM or KITTI text", p) from None
-    except OSError as e:
-        raise VOError(f"cannot read: {e.strerror or e.__class__.__name__}", p) from None
+    return read_user_text(path, "trajectory file", expected="; expected TUM or KITTI text"
+                          ).splitlines()
 
 
 def _check_times(t: np.ndarray, lines: list[int], path: str | Path) -> None:

@@ -188,7 +188,7 @@ def test_unreadable_files(tmp_path: Path):
     with pytest.raises(VOError, match="is a folder"):
         S.read_toml(tmp_path)
     (tmp_path / "bin.toml").write_bytes(b"\xff\xfe\x00\x01")
-    with pytest.raises(VOError, match="not a text file"):
+    with pytest.raises(VOError, match=r"not a TOML config file \(binary data, not UTF-8 text\)"):
         S.read_toml(tmp_path / "bin.toml")
 
 

@@ -199,7 +199,7 @@ def load_rig(path: str) -> list[CameraSpec]:
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as e:
-        from vo.sources.base import read_error
+        from vo.fileio import read_error
 
         raise VOError(f"cannot read rig file: {read_error(e)}", p) from None
     except json.JSONDecodeError as e:

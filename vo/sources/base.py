@@ -44,16 +44,3 @@ class FrameSource(Protocol):
 
     @property
     def groundtruth(self) -> Trajectory | None: ...
-
-
-def read_error(e: BaseException) -> str:
-    """What went wrong reading a text file, in words (for the one-line error)."""
-    if isinstance(e, UnicodeDecodeError):
-        return "not a text file (binary data, or not UTF-8)"
-    if isinstance(e, IsADirectoryError):
-        return "is a folder, expected a file"
-    if isinstance(e, FileNotFoundError):
-        return "file not found"
-    if isinstance(e, OSError):
-        return str(e.strerror or e)
-    return f"{e.__class__.__name__}: {e}"[:120]

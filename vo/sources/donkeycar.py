@@ -35,7 +35,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera
 from vo.errors import VOError
-from vo.sources.base import read_error
+from vo.fileio import read_error
 from vo.sources.imageio import (
     ImageSequence,
     find_calibration,

@@ -24,7 +24,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera, parse_yaml
 from vo.errors import VOError
-from vo.sources.base import read_error
+from vo.fileio import read_error
 from vo.sources.folder import GT_MAX_DT, GT_MAX_GAP
 from vo.sources.imageio import ImageSequence, pick_camera, reject_unknown_options
 from vo.trajectory import Trajectory, quat_to_rot

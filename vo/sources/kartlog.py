@@ -90,7 +90,7 @@ def _load_camera(p: Path) -> PinholeCamera:
     except FileNotFoundError:
         raise VOError("missing intrinsics.json for this camera (or pass a camera)", p) from None
     except (OSError, UnicodeDecodeError) as e:
-        from vo.sources.base import read_error
+        from vo.fileio import read_error
 
         raise VOError(f"cannot read: {read_error(e)}", p) from None
     return camera_from_json_text(text, p)

@@ -22,7 +22,7 @@ import numpy as np
 
 from vo.camera import PinholeCamera, camera_from_kitti_text
 from vo.errors import VOError
-from vo.sources.base import read_error
+from vo.fileio import read_error
 from vo.sources.folder import frame_numbers, gt_from_kitti_poses, read_times
 from vo.sources.imageio import (
     ImageSequence,
