@@ -85,13 +85,10 @@ def _pose(vals: list[float], path: Path, lineno: int) -> np.ndarray:
 
 def read_g2o(path: str | Path) -> PoseGraph:
     """Read a 3-D g2o file (SE(3) or this project's Sim(3) variant; not both in one file)."""
+    from vo.fileio import read_user_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="strict")
-    except FileNotFoundError:
-        raise MapError("no such graph file", path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise MapError(f"cannot read the graph file ({e.__class__.__name__}: {e})", path) from None
+    text = read_user_text(path, "g2o graph file", MapError)
     kinds: set[bool] = set()
     vid: dict[int, int] = {}
     vposes: list[np.ndarray] = []

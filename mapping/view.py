@@ -71,11 +71,10 @@ _PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int
 def read_ply_points(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """Points (N×3) and colours (N×3 uint8 or None) of a PLY file (ASCII or binary
     little-endian; the vertex element must come first; list properties are not supported)."""
+    from vo.fileio import read_user_bytes
+
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise MapError(f"cannot read the point file ({e.strerror or e})", path) from None
+    data = read_user_bytes(path, "point file (PLY)", MapError)
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise MapError("not a PLY file (no 'ply' magic or no end_header)", path)

@@ -133,14 +133,10 @@ def parse_geotags(text: str, path: Path | None = None) -> GeoTags:
 
 
 def read_geotags(path: str | Path) -> GeoTags:
+    from vo.fileio import read_user_text
+
     p = Path(path)
-    if not p.is_file():
-        raise RetrievalError("geotag file not found", p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise RetrievalError(f"cannot read geotag file: {e}", p) from e
-    return parse_geotags(text, p)
+    return parse_geotags(read_user_text(p, "geotag file", RetrievalError), p)
 
 
 def match_frames(tags: GeoTags, frame_index: np.ndarray, timestamps: np.ndarray,

@@ -89,6 +89,36 @@ def read_error(e: BaseException) -> str:
     return f"{e.__class__.__name__}: {e}"[:120]
 
 
+NOT_REGULAR = "is not a regular file (a pipe, socket or device)"  # reading it could block
+
+
+def is_special_file(p: Path) -> bool:
+    """True for a FIFO, socket or device: reading one may block forever, so readers refuse."""
+    try:
+        return p.exists() and not p.is_file() and not p.is_dir()
+    except OSError:
+        return False
+
+
+def read_user_bytes(path: str | Path, kind: str, error: type[Exception] | None = None) -> bytes:
+    """The bytes of a file the user gave, or one error naming it (missing, a folder, a pipe or
+    device, unreadable); see :func:`read_user_text`."""
+    from vo.errors import VOError
+
+    err = error or VOError
+    p = Path(path)
+    if is_special_file(p):
+        raise err(f"{NOT_REGULAR}, expected a {kind}", p)
+    try:
+        return p.read_bytes()
+    except FileNotFoundError:
+        raise err(f"{kind} not found", p) from None
+    except IsADirectoryError:
+        raise err(f"is a folder, expected a {kind}", p) from None
+    except OSError as e:
+        raise err(f"cannot read the {kind}: {e.strerror or e.__class__.__name__}", p) from None
+
+
 def read_user_text(path: str | Path, kind: str, error: type[Exception] | None = None,
                    expected: str = "") -> str:
     """The UTF-8 text of a file the user gave, or one :class:`vo.errors.KartvoError` (``error``,
@@ -99,18 +129,11 @@ def read_user_text(path: str | Path, kind: str, error: type[Exception] | None = 
     from vo.errors import VOError
 
     err = error or VOError
-    p = Path(path)
+    data = read_user_bytes(path, kind, err)
     try:
-        data = p.read_bytes()
         return data.decode("utf-8")
-    except FileNotFoundError:
-        raise err(f"{kind} not found", p) from None
-    except IsADirectoryError:
-        raise err(f"is a folder, expected a {kind}", p) from None
     except UnicodeDecodeError as e:
-        raise err(f"not a {kind} ({_binary_kind(data, e)}){expected}", p) from None
-    except OSError as e:
-        raise err(f"cannot read the {kind}: {e.strerror or e.__class__.__name__}", p) from None
+        raise err(f"not a {kind} ({_binary_kind(data, e)}){expected}", Path(path)) from None
 
 
 # ---- output paths, checked before any long work starts --------------------------------------
@@ -231,6 +254,8 @@ def loads_as(loader: Callable[[Path], Any]) -> Callable[[Path], bool]:
 
 
 def _head(p: Path, n: int = 4096) -> bytes:
+    if is_special_file(p):
+        return b""
     try:
         with open(p, "rb") as f:
             return f.read(n)
@@ -256,6 +281,8 @@ def json_with(*keys: str, format: str | None = None) -> Callable[[Path], bool]:
     """A ``replaceable`` test: the existing file is a JSON object with all ``keys`` (and, if
     given, ``"format": format``), i.e. a report of the kind the command writes."""
     def test(p: Path) -> bool:
+        if is_special_file(p):
+            return False
         try:
             d = json.loads(p.read_text(encoding="utf-8"))
         except (OSError, ValueError):

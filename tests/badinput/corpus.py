@@ -12,6 +12,7 @@ Adding a case for another command is one ``case(...)`` line.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -743,3 +744,20 @@ for fid, (argv, files, why) in {
     "sim-track": (f"{SIM} --track {{d}}/sub", {"sub/x": "1"}, "sub"),
 }.items():
     case(f"folder-as-file-{fid}", argv, files, why)
+# a pipe (FIFO) where a file is expected: reading it would block for ever; refused at once
+FIFO = os.mkfifo
+for fid, (argv, files, why) in {
+    "eval-gt": ("eval {d}/gt.txt {d}/est.txt", {"gt.txt": FIFO, "est.txt": b.tum_text()}, "gt.txt"),
+    "config": ("config show --config {d}/c.toml", {"c.toml": FIFO}, "c.toml"),
+    "calib": ("odometry {d}/imgs --calib {d}/cam.json -o {d}/t.txt",
+              merge(b.image_folder(), {"cam.json": FIFO}), "cam.json"),
+    "lane-labels": ("lane eval {d}/l.json {d}/l.json", {"l.json": FIFO}, "l.json"),
+    "g2o": ("optimise {d}/g.g2o -o {d}/t.txt", {"g.g2o": FIFO}, "g.g2o"),
+    "ply": ("view {d}/gt.txt --points {d}/p.ply -o {d}/v.png", merge(GOOD_TUM, {"p.ply": FIFO}),
+            "p.ply"),
+    "eval-json-out": ("eval {d}/gt.txt {d}/gt.txt --json {d}/r.json", merge(GOOD_TUM,
+                                                                          {"r.json": FIFO}),
+                      "r.json"),
+}.items():
+    case(f"fifo-{fid}", argv, files, why, timeout=10,
+         needs="mapping.cli_graph" if fid in ("g2o", "ply") else None)

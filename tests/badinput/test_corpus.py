@@ -27,11 +27,17 @@ MAX_WARNINGS = 2
 
 
 def snapshot(root: Path) -> dict[str, str]:
-    """Every path under ``root`` -> sha256 of its content ('dir' for folders)."""
+    """Every path under ``root`` -> sha256 of its content ('dir' for folders, 'special' for
+    pipes)."""
     out = {}
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root).as_posix()
-        out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+        if p.is_dir():
+            out[rel] = "dir"
+        elif not p.is_file():          # a FIFO case: reading it would block
+            out[rel] = "special"
+        else:
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out
 
 

@@ -54,6 +54,10 @@ def decode_image(path: Path, grey: bool | None = None) -> tuple[np.ndarray | Non
     used: missing, empty, not decodable, too small)."""
     import cv2
 
+    from vo.fileio import NOT_REGULAR, is_special_file
+
+    if is_special_file(Path(path)):
+        return None, NOT_REGULAR
     try:
         data = np.fromfile(str(path), dtype=np.uint8)
     except FileNotFoundError:
