@@ -11,8 +11,6 @@ import numpy as np
 
 from vo.demo import DemoContext, DemoSection
 
-MAX_FRAMES_QUICK = 40     # the quick (test) recording has no second lap: no revisits
-
 
 def _revisits(rec, n: int) -> np.ndarray:
     f = rec / "groundtruth" / "revisits.csv"
@@ -29,22 +27,15 @@ def stage(ctx: DemoContext) -> DemoSection:
     from mapping.g2o import write_g2o
     from mapping.loops import find_loops, score_loops
     from mapping.view import plot_before_after, top_axes, view
-    from vo.cliutil import progress
-    from vo.config import VOConfig
-    from vo.odometry import run_vo
+    from vo.demo_stage import centre_run
     from vo.odometry_report import score
-    from vo.sources import open_source
     from vo.trajectory import Trajectory
 
     t0 = time.perf_counter()
     out = ctx.out / "loops"
     out.mkdir(parents=True, exist_ok=True)
-    src = open_source(ctx.recording, cam="centre")
-    n = min(len(src), MAX_FRAMES_QUICK) if ctx.quick else len(src)
-    src = open_source(ctx.recording, cam="centre", frames=slice(0, n))
-    res = run_vo(iter(src), src.camera, VOConfig(features="sift", matcher="bf"),
-                 progress=lambda it: progress(it, total=n, desc="odometry (loops)"))
-    t_vo = time.perf_counter() - t0
+    run = centre_run(ctx)    # stage 10's VO run (SIFT + BF on the centre camera), not a second one
+    src, n, res, t_vo = run.source, run.n, run.result, run.seconds
     snap = res.map
     cfg = MapConfig()
     search = find_loops(snap, cfg)
@@ -105,6 +96,7 @@ def stage(ctx: DemoContext) -> DemoSection:
         else:
             md.append("- this recording has no ground-truth revisits (the quick demo covers "
                       "part of one lap), so there is nothing to close")
-    md.append(f"- stage time {time.perf_counter() - t0:.1f} s (VO {t_vo:.1f} s)")
+    md.append(f"- stage time {time.perf_counter() - t0:.1f} s (the VO run, {t_vo:.1f} s, is the "
+              "odometry stage's)")
     return DemoSection(title="Loop closure (pose graph)", markdown="\n".join(md),
                        metrics=metrics, figures=figures, ok=ok)

@@ -15,6 +15,7 @@ import traceback
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
+from typing import Any
 
 from vo.cliutil import apply_common, make_parser
 from vo.fileio import atomic_write_text
@@ -31,6 +32,7 @@ class DemoContext:
     recording: Path          # a kart recording written by `kartvo sim render` (vo.sources.kartlog)
     out: Path                # the report folder; stages put their figures here
     quick: bool = False      # fewer frames, for tests
+    results: dict[str, Any] = field(default_factory=dict)  # one stage's result for later ones
 
 
 @dataclass

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import itertools
 import time
+from dataclasses import dataclass
+from typing import Any
 
 from vo.demo import DemoContext, DemoSection
 
@@ -13,19 +15,42 @@ from vo.demo import DemoContext, DemoSection
 MAX_FRAMES_QUICK = 40
 
 
+@dataclass(frozen=True)
+class CentreRun:
+    """The demo's VO run on the centre camera (SIFT + BF), shared by the later stages (loop
+    closure) so the recording is tracked once."""
+
+    source: Any              # the frame source (its ground truth, camera)
+    n: int                   # frames tracked
+    config: Any              # the VOConfig
+    result: Any              # vo.vostats.VOResult (trajectory, stats, map snapshot)
+    seconds: float
+
+
+def centre_run(ctx: DemoContext) -> CentreRun:
+    """The centre camera's VO run of this demo, computed on first use."""
+    if "centre_vo" not in ctx.results:
+        from vo.cliutil import progress
+        from vo.config import VOConfig
+        from vo.odometry import run_vo
+        from vo.sources import open_source
+
+        t0 = time.perf_counter()
+        src = open_source(ctx.recording, cam="centre")
+        n = min(len(src), MAX_FRAMES_QUICK) if ctx.quick else len(src)
+        cfg = VOConfig(features="sift", matcher="bf", max_frames=n)
+        res = run_vo(itertools.islice(iter(src), n), src.camera, cfg,
+                     progress=lambda it: progress(it, total=n, desc="odometry"))
+        ctx.results["centre_vo"] = CentreRun(src, n, cfg, res, time.perf_counter() - t0)
+    return ctx.results["centre_vo"]
+
+
 def stage(ctx: DemoContext) -> DemoSection:
-    from vo.cliutil import progress
-    from vo.config import VOConfig
-    from vo.odometry import run_vo
     from vo.odometry_report import plot_errors, plot_trajectories, score
-    from vo.sources import open_source
 
     t0 = time.perf_counter()
-    src = open_source(ctx.recording, cam="centre")
-    n = min(len(src), MAX_FRAMES_QUICK) if ctx.quick else len(src)
-    cfg = VOConfig(features="sift", matcher="bf", max_frames=n)
-    res = run_vo(itertools.islice(iter(src), n), src.camera, cfg,
-                 progress=lambda it: progress(it, total=n, desc="odometry"))
+    run = centre_run(ctx)
+    src, cfg, res = run.source, run.config, run.result
     tr, st = res.trajectory, res.stats
     out = ctx.out / "odometry"
     out.mkdir(parents=True, exist_ok=True)
