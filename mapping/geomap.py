@@ -192,9 +192,24 @@ class _Cluster:
         self.n_workers = max(1, len(self.client.scheduler_info().get("workers", {})))
 
     def close(self) -> None:
+        if self.cluster is not None:
+            # a worker that loses the scheduler while the cluster shuts down logs a heartbeat
+            # error with a trace (harmless, but users read it as a crash): quiet them first
+            try:
+                self.client.run(_quiet_distributed_logs)
+                self.client.run_on_scheduler(_quiet_distributed_logs)
+            except Exception as e:  # noqa: BLE001 - a worker already gone: nothing to quiet
+                log.debug("could not quiet the Dask logs before closing: %s", e)
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+def _quiet_distributed_logs() -> None:
+    """Run in each worker and the scheduler before a local cluster closes."""
+    for name in ("distributed", "distributed.worker", "distributed.nanny", "distributed.core",
+                 "distributed.comm", "distributed.scheduler", "tornado"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
 def _chunks(seq: list, size: int) -> Iterator[tuple[int, list]]:
