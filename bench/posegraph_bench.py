@@ -48,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mapping.config import MapConfig  # noqa: E402
 from mapping.graphsim import drift_graph  # noqa: E402
-from mapping.posegraph import _lm, _values, build_factor_graph, optimise  # noqa: E402
+from mapping.posegraph import _values, build_factor_graph, optimise  # noqa: E402
 from vo.evaluate import ate  # noqa: E402
 
 
@@ -72,31 +72,56 @@ def laps_trajectory(n: int, lap: int = 500, seed: int = 0) -> np.ndarray:
     return T
 
 
-def bench_one(name: str, truth: np.ndarray, isam2: bool) -> list[str]:
+def bare_lm(graph, init, cfg: MapConfig) -> tuple[object, int]:
+    """GTSAM's own LM with its default parameters (COLAMD, lambda schedule) and the same stop
+    rules: the reference the wrapper is measured against."""
+    import gtsam
+
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.lm_max_iterations)
+    params.setRelativeErrorTol(cfg.lm_relative_error_tol)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, init, params)
+    return opt.optimize(), int(opt.iterations())
+
+
+def bench_one(name: str, truth: np.ndarray, isam2: bool, repeat: int = 1) -> list[str]:
     cfg = MapConfig()
     d = drift_graph(truth, seed=1, wrong_fraction=0.1)
     g = d.graph
-    c0, t0 = time.process_time(), time.perf_counter()
-    res = optimise(g, cfg)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    graph = build_factor_graph(g, "cauchy", cfg.cauchy_k(6))
-    init = _values(g)
-    c1, t1 = time.process_time(), time.perf_counter()
-    _, it_bare = _lm(graph, init, cfg)
-    wall_b, cpu_b = time.perf_counter() - t1, time.process_time() - c1
+    walls, cpus, walls_b, cpus_b = [], [], [], []
+    for _ in range(repeat):
+        # alternate the two in one run so both see the same machine load
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = optimise(g, cfg)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        graph = build_factor_graph(g, "cauchy", cfg.cauchy_k(6))
+        init = _values(g)
+        c1, t1 = time.process_time(), time.perf_counter()
+        _, it_bare = bare_lm(graph, init, cfg)
+        walls_b.append(time.perf_counter() - t1)
+        cpus_b.append(time.process_time() - c1)
     a0 = ate(truth, g.poses, "se3").rmse
     a1 = ate(truth, res.poses, "se3").rmse
     lr = res.loops
     nt = d.n_true_loops
-    rows = [f"| {name} | {len(truth)} | {nt}+{g.n_loops - nt} | {wall:.2f} | {cpu:.2f} | "
-            f"{res.iterations} | {wall_b:.2f} | {cpu_b:.2f} | {cpu / max(cpu_b, 1e-9):.2f} | "
-            f"{a0:.2f} -> {a1:.2f} | {int(lr.downweighted[nt:].sum())}/{g.n_loops - nt}, "
+    ratio = np.array(cpus) / np.maximum(cpus_b, 1e-9)
+
+    def spread(v: list[float]) -> str:
+        if len(v) == 1:
+            return f"{v[0]:.2f}"
+        return f"{np.median(v):.2f} ({min(v):.2f}-{max(v):.2f})"
+
+    rows = [f"| {name} | {len(truth)} | {nt}+{g.n_loops - nt} | {spread(walls)} | "
+            f"{spread(cpus)} | {res.iterations} | {spread(walls_b)} | {spread(cpus_b)} | "
+            f"{it_bare} | {spread(list(ratio))} | {a0:.2f} -> {a1:.2f} | "
+            f"{int(lr.downweighted[nt:].sum())}/{g.n_loops - nt}, "
             f"{int(lr.downweighted[:nt].sum())} true |"]
     if isam2:
         c2, t2 = time.process_time(), time.perf_counter()
         ri = optimise(g, cfg, method="isam2")
         rows.append(f"| {name} ISAM2 | {len(truth)} | | {time.perf_counter() - t2:.2f} | "
-                    f"{time.process_time() - c2:.2f} | {ri.iterations} updates | | | | "
+                    f"{time.process_time() - c2:.2f} | {ri.iterations} updates | | | | | "
                     f"{a0:.2f} -> {ate(truth, ri.poses, 'se3').rmse:.2f} | "
                     f"{int(ri.loops.downweighted[nt:].sum())}/{g.n_loops - nt} |")
     return rows
@@ -190,6 +215,8 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 20000])
     ap.add_argument("--no-isam2", action="store_true")
     ap.add_argument("--no-kitti", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="solves per graph up to 5 000 poses (median and range reported)")
     ap.add_argument("--offline", action="store_true", help="the --offline pipeline instead")
     ap.add_argument("--recordings", nargs="+", default=[
         "kitti06", "utrack:1", "circuit:1", "utrack:2", "circuit:2", "utrack:3:cw"])
@@ -197,11 +224,13 @@ def main() -> None:
     if args.offline:
         main_offline(args.recordings)
         return
-    print("| graph | poses | loops (true+wrong) | wall s | CPU s | LM iterations | bare LM wall "
-          "s | bare LM CPU s | CPU ratio wrapper/bare | ATE m | wrong down-weighted |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| graph | poses | loops (true+wrong) | wall s | CPU s | iterations | bare LM wall "
+          "s | bare LM CPU s | bare LM iterations | CPU ratio optimise/bare | ATE m | wrong "
+          "down-weighted |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
-        for row in bench_one(f"laps {n}", laps_trajectory(n), not args.no_isam2 and n <= 1000):
+        for row in bench_one(f"laps {n}", laps_trajectory(n), not args.no_isam2 and n <= 1000,
+                             args.repeat if n <= 5000 else 1):
             print(row, flush=True)
     if not args.no_kitti:
         from tests.conftest import data_root
@@ -209,7 +238,8 @@ def main() -> None:
 
         f = data_root() / "gt_trajectories_only" / "kitti_00_poses.txt"
         if f.exists():
-            for row in bench_one("KITTI 00", Trajectory.from_kitti(f).poses, False):
+            for row in bench_one("KITTI 00", Trajectory.from_kitti(f).poses, False,
+                                 args.repeat):
                 print(row, flush=True)
 
 

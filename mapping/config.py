@@ -39,6 +39,18 @@ class MapConfig:
     # Levenberg-Marquardt stop rules: GTSAM's defaults (relative error 1e-5, 100 iterations).
     lm_max_iterations: int = 100
     lm_relative_error_tol: float = 1e-5
+    # Elimination ordering (COLAMD | METIS): METIS eliminates the laps-5000 bench graph in
+    # 0.065 s against COLAMD's 0.078 s (5 repeats, load ~7); its 17 ms ordering is computed once.
+    lm_ordering: str = "METIS"
+    # Gauss-Newton steps while they lower the error, LM only from the first one that does not
+    # (mapping.posegraph._lm). Laps-5000 bench graph: same error to 7 digits, 0.78-0.81 s
+    # instead of LM's 0.92-1.20 s CPU in one run at load ~5.
+    lm_gauss_newton_steps: bool = True
+    # The rejection pass's first solve stops once the set of loops outside their gate is the same
+    # two iterations in a row and the error falls by less than this fraction per iteration (the
+    # second solve converges to GTSAM's tolerance anyway). Laps-5000 bench graph: that set is
+    # final from iteration 6 of 9, when the error falls by 6e-4 per iteration.
+    reject_settle_tol: float = 1e-3
     # Information of odometry / loop factors when the caller gives none (1-sigma values). Rotation
     # 0.15 deg and 2 cm per step are the drift figures issue 11 uses for the KITTI 00 graph; a
     # verified loop is trusted like five odometry steps (sqrt(5) larger sigma is the practice of
@@ -100,6 +112,10 @@ class MapConfig:
             v = getattr(self, name)
             if not v > 0:
                 raise MapError(f"{name} must be > 0, got {v!r}")
+        if self.lm_ordering not in ("COLAMD", "METIS"):
+            raise MapError(f"lm_ordering must be COLAMD|METIS, got {self.lm_ordering!r}")
+        if not 0 <= self.reject_settle_tol < 1:
+            raise MapError(f"reject_settle_tol must be in [0, 1), got {self.reject_settle_tol!r}")
         if self.robust_k is not None and not self.robust_k > 0:
             raise MapError(f"robust_k must be > 0, got {self.robust_k!r}")
         if not 0 < self.ratio < 1:

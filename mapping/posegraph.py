@@ -291,12 +291,17 @@ def _prior(i: int, T: np.ndarray, s: float, sim3: bool, sigma: float = 1e-6):
 
 def _values(g: PoseGraph, poses: np.ndarray | None = None, scales: np.ndarray | None = None):
     gtsam = _gtsam()
-    poses = g.poses if poses is None else poses
+    poses = orthonormalised(g.poses if poses is None else poses)
     scales = g.scales if scales is None else scales
-    poses = orthonormalised(poses)
     vals = gtsam.Values()
-    for k in range(len(g.ids)):
-        vals.insert(k, to_gtsam_value(poses[k], scales[k], g.sim3, checked=True))
+    if g.sim3:
+        ts = poses[:, :3, 3] / scales[:, None]
+        for k in range(len(g.ids)):
+            vals.insert(k, gtsam.Similarity3(gtsam.Rot3(poses[k, :3, :3]), ts[k],
+                                             float(scales[k])))
+    else:
+        for k in range(len(g.ids)):
+            vals.insert(k, gtsam.Pose3(poses[k]))
     return vals
 
 
@@ -311,19 +316,28 @@ def build_factor_graph(g: PoseGraph, robust: str, k: float, keep: np.ndarray | N
     sigma0 = 1e3 if len(g.prior_i) >= 3 else 1e-6
     graph.add(_prior(0, g.poses[0], float(g.scales[0]), g.sim3, sigma0))
     meas = orthonormalised(g.edge_T)
-    plain: dict = {}
-    robustified: dict = {}
-    for e in range(len(g.edge_i)):
-        if keep is not None and not keep[e]:
-            continue
-        noise = _noise(g.edge_info[e], plain)
-        if g.edge_loop[e] and robust in ("cauchy", "huber"):
-            key = g.edge_info[e].tobytes()
-            if key not in robustified:
-                robustified[key] = _robust(noise, robust, k)
-            noise = robustified[key]
-        graph.add(_between(int(g.edge_i[e]), int(g.edge_j[e]), meas[e], float(g.edge_s[e]),
-                           noise, g.sim3, checked=True))
+    # one noise model per distinct information matrix (keyframe graphs have a few dozen, the
+    # synthetic ones two): the edges' noise index into that list
+    d = _sim3_dim(g.sim3)
+    index: dict[bytes, int] = {}
+    inv = [index.setdefault(m.tobytes(), len(index)) for m in g.edge_info]
+    models = [_noise(np.frombuffer(b).reshape(d, d)) for b in index]
+    robust_models = [_robust(m, robust, k) for m in models] \
+        if robust in ("cauchy", "huber") else models
+    ii, jj, loop = g.edge_i.tolist(), g.edge_j.tolist(), g.edge_loop.tolist()
+    edges = range(len(ii)) if keep is None else np.flatnonzero(keep).tolist()
+    if g.sim3:
+        ts = meas[:, :3, 3] / g.edge_s[:, None]
+        scale = g.edge_s.tolist()
+        between = gtsam.BetweenFactorSimilarity3
+        for e in edges:
+            z = gtsam.Similarity3(gtsam.Rot3(meas[e, :3, :3]), ts[e], scale[e])
+            graph.add(between(ii[e], jj[e], z, (robust_models if loop[e] else models)[inv[e]]))
+    else:
+        between = gtsam.BetweenFactorPose3
+        for e in edges:
+            graph.add(between(ii[e], jj[e], gtsam.Pose3(meas[e]),
+                              (robust_models if loop[e] else models)[inv[e]]))
     for v, xyz, sig in zip(g.prior_i, g.prior_xyz, g.prior_sigma, strict=True):
         graph.add(position_prior(int(v), xyz, float(sig), g.sim3))
     return graph
@@ -402,37 +416,49 @@ class PoseGraphResult:
                 f"iterations, {self.seconds:.2f} s")
 
 
-def _residuals(g: PoseGraph, poses: np.ndarray, scales: np.ndarray, edges: np.ndarray,
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Whitened residual norm, rotation error (deg) and translation error of ``edges``."""
-    gtsam = _gtsam()
+def _whiteners(g: PoseGraph, edges: np.ndarray) -> np.ndarray:
+    """(K, d, d) ``L^T`` with ``L L^T`` each edge's information: ``|L^T e|`` is the whitened
+    residual norm (sigmas)."""
+    if len(edges) == 0:
+        d = _sim3_dim(g.sim3)
+        return np.zeros((0, d, d))
+    return np.swapaxes(np.linalg.cholesky(g.edge_info[edges]), 1, 2)
+
+
+def _loop_factors(g: PoseGraph, edges: np.ndarray) -> list:
+    """Plain Gaussian between-factors of ``edges`` (to evaluate residuals where no factor graph
+    holds them, e.g. after ISAM2)."""
+    meas = orthonormalised(g.edge_T[edges])
+    return [_between(int(g.edge_i[e]), int(g.edge_j[e]), meas[n], float(g.edge_s[e]),
+                     _noise(g.edge_info[e]), g.sim3, checked=True)
+            for n, e in enumerate(edges)]
+
+
+def _factor_residuals(factors: list, values, whiten: np.ndarray) -> np.ndarray:
+    """Whitened residual norm of each between-factor at ``values``: the factor's own error
+    (``Logmap(inv(Z) inv(X_i) X_j)``, what the optimiser and its kernel see), one C++ call each."""
+    if not factors:
+        return np.zeros(0)
+    err = np.array([f.unwhitenedError(values) for f in factors])
+    return np.linalg.norm(np.einsum("kij,kj->ki", whiten, err), axis=1)
+
+
+def _loop_geometry(g: PoseGraph, poses: np.ndarray, scales: np.ndarray, edges: np.ndarray,
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation error (deg) and translation error (vertex i's units) of ``edges`` at the
+    poses."""
     n = len(edges)
-    r = np.zeros(n)
     if n == 0:
-        return r, np.zeros(0), np.zeros(0)
+        return np.zeros(0), np.zeros(0)
     i, j = g.edge_i[edges], g.edge_j[edges]
     Ri = np.swapaxes(poses[i, :3, :3], 1, 2)
-    Tij = np.tile(np.eye(4), (n, 1, 1))
-    Tij[:, :3, :3] = Ri @ poses[j, :3, :3]
-    Tij[:, :3, 3] = np.einsum("nij,nj->ni", Ri, poses[j, :3, 3] - poses[i, :3, 3]) / \
-        scales[i, None]
-    sij = scales[j] / scales[i]
-    Z = orthonormalised(g.edge_T[edges])
-    X = orthonormalised(Tij)
-    log = (gtsam.Similarity3 if g.sim3 else gtsam.Pose3).Logmap
-    chol: dict = {}
-    for k, e in enumerate(edges):
-        z = to_gtsam_value(Z[k], float(g.edge_s[e]), g.sim3, checked=True)
-        x = to_gtsam_value(X[k], float(sij[k]), g.sim3, checked=True)
-        err = np.asarray(log(z.between(x)))
-        key = g.edge_info[e].tobytes()
-        if key not in chol:
-            chol[key] = np.linalg.cholesky(g.edge_info[e])
-        r[k] = float(np.linalg.norm(chol[key].T @ err))
-    D = np.swapaxes(Z[:, :3, :3], 1, 2) @ X[:, :3, :3]
+    Rij = Ri @ poses[j, :3, :3]
+    tij = np.einsum("nij,nj->ni", Ri, poses[j, :3, 3] - poses[i, :3, 3]) / scales[i, None]
+    Z = g.edge_T[edges, :3, :3]
+    D = np.swapaxes(Z, 1, 2) @ Rij
     rot = np.rad2deg(np.arccos(np.clip((np.trace(D, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-    tr = np.linalg.norm(Tij[:, :3, 3] - g.edge_T[edges, :3, 3], axis=1)
-    return r, rot, tr
+    tr = np.linalg.norm(tij - g.edge_T[edges, :3, 3], axis=1)
+    return rot, tr
 
 
 def _kernel_weight(r: np.ndarray, kind: str, k: float) -> np.ndarray:
@@ -455,19 +481,26 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
         kind = "gnc"
     if kind not in ("cauchy", "huber", "none", "gnc"):
         raise MapError(f"unknown robust kernel {kind!r}")
+    if method not in ("lm", "gnc", "isam2"):
+        raise MapError(f"unknown optimiser {method!r} (lm, gnc, isam2)")
     k = cfg.cauchy_k(_sim3_dim(g.sim3))
     loops = g.loop_index
-    r0, _, _ = _residuals(g, g.poses, g.scales, loops)
+    whiten = _whiteners(g, loops)
     t0 = time.perf_counter()
     c0 = time.process_time()
     extra: dict = {}
+    rejected = np.zeros(len(loops), dtype=bool)
     if method == "isam2":
         from mapping.incremental import run_isam2
 
+        factors = _loop_factors(g, loops)
+        r0 = _factor_residuals(factors, _values(g), whiten)
         values, iters, err0, err1 = run_isam2(g, kind, k)
     elif kind == "gnc":
         graph = build_factor_graph(g, "none", k)
         initial = _values(g)
+        factors = [graph.at(int(e) + 1) for e in loops]
+        r0 = _factor_residuals(factors, initial, whiten)
         params = gtsam.GncLMParams()
         # the prior (factor 0) and every odometry factor are known inliers; GNC judges loops
         params.setKnownInliers([0] + [int(e) + 1 for e in np.flatnonzero(~g.edge_loop)])
@@ -479,36 +512,31 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
         extra["gnc_weights"] = w[loops + 1]
         err0, err1 = graph.error(initial), graph.error(values)
         iters = -1
-    elif method == "lm":
+    else:
         graph = build_factor_graph(g, kind, k)
         initial = _values(g)
-        values, iters = _lm(graph, initial, cfg)
-        err0, err1 = graph.error(initial), graph.error(values)
+        # factor 0 is the gauge prior, then one factor per edge in edge order
+        factors = [graph.at(int(e) + 1) for e in loops]
+        r0 = _factor_residuals(factors, initial, whiten)
+        err0 = graph.error(initial)
         if cfg.reject_downweighted and kind in ("cauchy", "huber") and len(loops):
-            # Second pass without the loops the kernel pushed outside their gate: a Cauchy kernel
-            # still lets each rejected loop pull with a force ~k^2/r; dropping them removes that.
-            p1, s1 = _read_values(g, values)
-            r1, _, _ = _residuals(g, p1, s1, loops)
-            bad = _kernel_weight(r1, kind, k) < cfg.downweight_below
-            if bad.any():
-                keep = np.ones(len(g.edge_i), dtype=bool)
-                keep[loops[bad]] = False
-                graph = build_factor_graph(g, kind, k, keep=keep)
-                values, it2 = _lm(graph, values, cfg)
-                iters += it2
-                err1 = graph.error(values)
-                extra["rejected"] = bad
-    else:
-        raise MapError(f"unknown optimiser {method!r} (lm, gnc, isam2)")
+            values, iters, graph, rejected = _lm_rejecting(g, graph, initial, factors, whiten,
+                                                           kind, k, cfg)
+            if rejected.any():
+                extra["rejected"] = rejected
+        else:
+            values, iters = _lm(graph, initial, cfg)
+        err1 = graph.error(values)
+    poses, scales = _read_values(g, values)
+    r1 = _factor_residuals(factors, values, whiten)
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    poses, scales = _read_values(g, values)
-    r1, rot, tr = _residuals(g, poses, scales, loops)
+    rot, tr = _loop_geometry(g, poses, scales, loops)
     if kind == "gnc":
         w = extra["gnc_weights"]
     else:
         w = _kernel_weight(r1, kind, k)
-    rejected = extra.pop("rejected", np.zeros(len(loops), dtype=bool))
+    extra.pop("rejected", None)
     w = np.where(rejected, 0.0, w)
     report = LoopReport(edge=loops, i=g.ids[g.edge_i[loops]], j=g.ids[g.edge_j[loops]],
                         residual_before=r0, residual_after=r1, rot_err_deg=rot, trans_err=tr,
@@ -518,21 +546,121 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
                            cpu_seconds=cpu, method=method, kernel=kind, extra=extra)
 
 
-def _lm(graph, initial, cfg: MapConfig):
+def _lm_params(cfg: MapConfig, max_iterations: int | None = None):
     gtsam = _gtsam()
     params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(cfg.lm_max_iterations)
+    params.setMaxIterations(max(int(cfg.lm_max_iterations if max_iterations is None
+                                    else max_iterations), 1))
     params.setRelativeErrorTol(cfg.lm_relative_error_tol)
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
-    values = opt.optimize()
-    return values, int(opt.iterations())
+    params.setOrderingType(cfg.lm_ordering)
+    return params
+
+
+def _lm(graph, initial, cfg: MapConfig, max_iterations: int | None = None, stop=None):
+    """Minimise ``graph`` from ``initial``: (values, iterations).
+
+    With ``cfg.lm_gauss_newton_steps``, Gauss-Newton steps while each lowers the error (what LM
+    does anyway once its damping has fallen to ~0, without building the damped system: 15-20 %
+    less per iteration at 5 000 poses), and GTSAM's Levenberg-Marquardt from the last good values
+    as soon as a step raises it. ``stop(values, error_before, error_after)`` may end the solve
+    early after any iteration."""
+    gtsam = _gtsam()
+    budget = cfg.lm_max_iterations if max_iterations is None else int(max_iterations)
+    values, done = initial, 0
+    if cfg.lm_gauss_newton_steps:
+        q = gtsam.GaussNewtonParams()
+        q.setMaxIterations(max(budget, 1))
+        q.setRelativeErrorTol(cfg.lm_relative_error_tol)
+        q.setOrderingType(cfg.lm_ordering)
+        opt = gtsam.GaussNewtonOptimizer(graph, initial, q)
+        err = opt.error()
+        while done < budget:
+            before = gtsam.Values(opt.values())
+            opt.iterate()
+            done += 1
+            new = opt.error()
+            if not new <= err:
+                if new - err <= cfg.lm_relative_error_tol * err:
+                    return before, done          # converged: the last step gained nothing
+                values = before                  # an overshoot: damped steps from here
+                break
+            if gtsam.checkConvergence(q, err, new) or (stop is not None
+                                                       and stop(opt.values(), err, new)):
+                return opt.values(), done
+            err = new
+        else:
+            return opt.values(), done
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _lm_params(cfg, budget - done))
+    err = opt.error()
+    params = _lm_params(cfg)
+    while opt.iterations() < budget - done:
+        opt.iterate()
+        new = opt.error()
+        if gtsam.checkConvergence(params, err, new) or (stop is not None
+                                                        and stop(opt.values(), err, new)):
+            break
+        err = new
+    return opt.values(), done + int(opt.iterations())
+
+
+class _GateSettled:
+    """The rejection pass's stop rule: the set of loops outside their gate is the same after two
+    iterations in a row, and the error fell by less than ``cfg.reject_settle_tol``."""
+
+    def __init__(self, factors: list, whiten: np.ndarray, kind: str, k: float,
+                 cfg: MapConfig) -> None:
+        self.factors, self.whiten, self.kind, self.k, self.cfg = factors, whiten, kind, k, cfg
+        self.bad: np.ndarray | None = None
+
+    def outside(self, values) -> np.ndarray:
+        r = _factor_residuals(self.factors, values, self.whiten)
+        return _kernel_weight(r, self.kind, self.k) < self.cfg.downweight_below
+
+    def __call__(self, values, err: float, new: float) -> bool:
+        bad = self.outside(values)
+        settled = (self.bad is not None and bool(bad.any()) and np.array_equal(bad, self.bad)
+                   and err - new <= self.cfg.reject_settle_tol * err)
+        self.bad = bad
+        return settled
+
+
+def _lm_rejecting(g: PoseGraph, graph, initial, factors: list, whiten: np.ndarray, kind: str,
+                  k: float, cfg: MapConfig):
+    """Robust solve, then without the loops the kernel left outside their gate, a second solve
+    from there.
+
+    The first solve only has to tell which loops fall outside their gate, so it stops as soon as
+    :class:`_GateSettled` says that set has settled (or at convergence). The second, on the graph
+    without those loops, runs to convergence from where the first stopped: the answer is the
+    converged solution of the final graph either way."""
+    gtsam = _gtsam()
+    rule = _GateSettled(factors, whiten, kind, k, cfg)
+    values, iters = _lm(graph, initial, cfg, stop=rule)
+    bad = rule.outside(values)
+    if not bad.any():
+        if iters < cfg.lm_max_iterations:      # stopped by the rule's first check? converge
+            values, it2 = _lm(graph, values, cfg, cfg.lm_max_iterations - iters)
+            iters += it2
+        return values, iters, graph, bad
+    drop = {int(e) + 1 for e in g.loop_index[bad]}
+    kept = gtsam.NonlinearFactorGraph()
+    for n in range(graph.size()):
+        if n not in drop:
+            kept.push_back(graph.at(n))
+    values, it2 = _lm(kept, values, cfg)
+    return values, iters + it2, kept, bad
 
 
 def _read_values(g: PoseGraph, values) -> tuple[np.ndarray, np.ndarray]:
     n = len(g.ids)
-    poses = np.zeros((n, 4, 4))
+    poses = np.tile(np.eye(4), (n, 1, 1))
     scales = np.ones(n)
-    get = values.atSimilarity3 if g.sim3 else values.atPose3
+    if not g.sim3:
+        # keys are 0..n-1 and Values iterate in key order: one C++ call for all poses
+        m = np.asarray(_gtsam().utilities.extractPose3(values)).reshape(n, 4, 3)
+        poses[:, :3, :3] = m[:, :3, :]
+        poses[:, :3, 3] = m[:, 3, :]
+        return poses, scales
     for v in range(n):
-        poses[v], scales[v] = from_gtsam_value(get(v), g.sim3)
+        poses[v], scales[v] = from_gtsam_value(values.atSimilarity3(v), True)
     return poses, scales
