@@ -232,6 +232,11 @@ HOUGH_PREF = 1.1        # the Hough search replaces traced bands above this conf
 #                         SigsFig sign agreement 0.995, granite tub 35 0.571; 1.1: 0.980,
 #                         0.747; 1.2: 0.965, 0.745)
 SWITCH = 1.5            # another channel must score this many times the current one
+HORIZON_TOL = 0.03      # larger cameras: the horizon seen in the image (geometry.vanishing_row,
+#                         median over the first FIRST frames that give one) replaces the
+#                         settings' when they differ by more than this share of the height (the
+#                         estimate's spread over frames is 0.005-0.013: UTrack, circuit,
+#                         Udacity, TuSimple); the ROI top keeps its share of the rows below it
 
 
 @dataclass(frozen=True)
@@ -246,18 +251,23 @@ class Adaptation:
     switches: int
     scores: dict[str, float]   # channel scores (traced length x contrast to noise, summed)
     method: str = ""      # "trace" (traced bands) or "hough" (the Hough search), wide profile
+    horizon: float = math.nan   # horizon row used, fraction of the height
+    horizon_source: str = ""    # "settings" or "image" (larger cameras: see HORIZON_TOL)
 
     def to_json(self) -> dict[str, object]:
         return {"profile": self.profile, "channel": self.channel, "polarity": self.polarity,
                 "roi": list(self.roi), "frames": self.frames, "switches": self.switches,
-                "method": self.method,
+                "method": self.method, "horizon": round(self.horizon, 3),
+                "horizon_source": self.horizon_source,
                 "scores": {k: round(v, 1) for k, v in self.scores.items()}}
 
     def line(self) -> str:
         how = f", boundaries by {self.method}" if self.method else ""
+        hz = (f", horizon {self.horizon:.2f} (from the {self.horizon_source})"
+              if self.horizon_source else "")
         return (f"adaptive default: {self.profile} camera profile{how}, channel {self.channel} "
                 f"({self.polarity}), ROI rows {self.roi[0]:.2f}-{self.roi[1]:.2f} of the "
-                f"height, {self.switches} channel switches over {self.frames} frames")
+                f"height{hz}, {self.switches} channel switches over {self.frames} frames")
 
 
 def user_overrides(cfg: LaneConfig) -> dict[str, object]:
@@ -308,6 +318,8 @@ class AdaptiveDetector:
         self.method = "trace"
         self.n_chan = self.n_meth = self.n_prof = 0
         self.last: tuple[Band | None, Band | None] = (None, None)
+        self._rows: list[float] = []      # vanishing rows seen in the first frames
+        self._base: dict[str, tuple[LaneConfig, LaneConfig]] = {}
 
     # -- wide profile: traced bands ---------------------------------------------------------
     def _prep(self, image: np.ndarray, channel: str) -> Prepared:
@@ -382,7 +394,8 @@ class AdaptiveDetector:
                 # profile chosen stays, at the new size
                 self._trial = {k: (_replace(a, width=w, height=h), _replace(b, width=w, height=h))
                                for k, (a, b) in self._trial.items()}
-                self._dets = {k: LaneDetector(v[0]) for k, v in self._trial.items()}
+                self._dets = {k: ScaledDetector(v[0], NOMINAL_WIDTH[k])
+                              for k, v in self._trial.items()}
                 self.cfg = self._trial[self.profile][1]
             else:
                 self.cfg, self.profile = cfg, profile
@@ -392,6 +405,7 @@ class AdaptiveDetector:
                 self._hough = None
                 self._conf = {}
                 self.n_chan = self.n_meth = self.n_prof = 0
+                self._rows = []
             if self.profile != "wide" and not keep:
                 from lanefollow.config import load_config
 
@@ -399,9 +413,13 @@ class AdaptiveDetector:
                                 height=h, check_size=False)
                 self._trial = {"kart": (_replace(self.cfg, auto=False), self.cfg),
                                "road": (road, road)}
-                self._dets = {k: LaneDetector(v[0]) for k, v in self._trial.items()}
+                self._dets = {k: ScaledDetector(v[0], NOMINAL_WIDTH[k])
+                              for k, v in self._trial.items()}
                 self._conf = {k: 0.0 for k in self._trial}
+                self._base = dict(self._trial)
         self.frames += 1
+        if self._trial and self.n_prof < FIRST:
+            self._horizon_from_image(image)
         if self._trial:
             # larger cameras: the kart camera's settings or a dash-cam's (preset road), which
             # ever finds the more confident boundaries over the first frames (measured: kart
@@ -456,6 +474,31 @@ class AdaptiveDetector:
             return self._hough.detect(image, prior)  # type: ignore[arg-type]
         return self._traced(image, prior, h)
 
+    def _horizon_from_image(self, image: np.ndarray) -> None:
+        """Larger cameras: the horizon seen in the image over the first frames; where it is
+        more than HORIZON_TOL from the settings' (a camera pitched or mounted otherwise than the
+        preset assumes), both trial settings move their horizon and ROI top to it."""
+        from lanefollow.geometry import vanishing_row
+
+        row = vanishing_row(image)
+        if row is None:
+            return
+        self._rows.append(row)
+        hz = float(np.median(self._rows))
+        trial = {}
+        for k, (a, b) in self._base.items():
+            if abs(hz - a.horizon) <= HORIZON_TOL or not 0.05 <= hz <= 0.9:
+                trial[k] = (a, b)
+                continue
+            share = (a.roi_top - a.horizon) / max(1e-6, 1.0 - a.horizon)
+            top = min(0.95, max(0.0, hz + share * (1.0 - hz)))
+            trial[k] = (_replace(a, horizon=hz, roi_top=top), _replace(b, horizon=hz, roi_top=top))
+        changed = [k for k in trial if trial[k][0] != self._trial[k][0]]
+        if changed:
+            self._trial = trial
+            for k in changed:
+                self._dets[k] = ScaledDetector(trial[k][0], NOMINAL_WIDTH[k])
+
     def _traced(self, image: np.ndarray, prior: object | None, h: int) -> object:
         from lanefollow.boundaries import LaneBoundaries
 
@@ -489,7 +532,60 @@ class AdaptiveDetector:
         return Adaptation(self.profile or "unresolved", ch, " / ".join(pol),
                           (cfg.roi_top, cfg.roi_bottom),
                           self.frames, self.switches, dict(self.scores),
-                          self.method if self.profile == "wide" else "")
+                          self.method if self.profile == "wide" else "", cfg.horizon,
+                          self._horizon_source())
+
+    def _horizon_source(self) -> str:
+        if self.profile not in self._base or self.profile not in self._trial:
+            return ""
+        moved = self._trial[self.profile][0].horizon != self._base[self.profile][0].horizon
+        return "image" if moved else "settings"
+
+
+# The width the kart and road settings were made at (their presets' width): a larger frame is
+# scaled down to it before detection, so every setting in pixels (straightness and rms
+# tolerances, the marking fit's support in profiles, kernel sizes) means what it meant there;
+# the boundaries are scaled back to the frame's pixels.
+NOMINAL_WIDTH = {"kart": LaneConfig().width, "road": 960}
+
+
+class ScaledDetector:
+    """A ``LaneDetector`` for frames wider than ``nominal`` px, run on the frame scaled down to
+    that width (INTER_AREA) with the segments mapped back (pixel centres kept); narrower frames
+    are detected as they are."""
+
+    def __init__(self, cfg: LaneConfig, nominal: int) -> None:
+        from lanefollow.boundaries import LaneDetector
+
+        self.cfg = cfg
+        self.nominal = int(nominal)
+        self.f = 1.0
+        if cfg.width > self.nominal:
+            self.f = self.nominal / cfg.width
+            cfg = _replace(cfg, width=self.nominal, height=max(1, round(cfg.height * self.f)))
+        self.det = LaneDetector(cfg)
+
+    def _map(self, seg: Segment | None, f: float) -> Segment | None:
+        if seg is None:
+            return None
+        return tuple((v + 0.5) * f - 0.5 for v in seg)  # type: ignore[return-value]
+
+    def detect(self, image: np.ndarray, prior: object | None = None) -> object:
+        from lanefollow.boundaries import LaneBoundaries
+
+        h, w = image.shape[:2]
+        if w <= self.nominal:
+            return self.det.detect(image, prior)  # type: ignore[arg-type]
+        f = self.nominal / w
+        small = cv2.resize(image, (self.nominal, max(1, round(h * f))),
+                           interpolation=cv2.INTER_AREA)
+        pr = None
+        if prior is not None:
+            pr = LaneBoundaries(self._map(getattr(prior, "left", None), f),
+                                self._map(getattr(prior, "right", None), f))
+        b = self.det.detect(small, pr)
+        return LaneBoundaries(self._map(b.left, 1.0 / f), self._map(b.right, 1.0 / f),
+                              b.confidence, b.reason)
 
 
 def _replace(cfg: LaneConfig, **kw: object) -> LaneConfig:

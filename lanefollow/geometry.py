@@ -164,3 +164,58 @@ def lane_width_ratio(left: Segment, right: Segment, cfg: LaneConfig, width: int,
             return None
         pts.append(g[1])
     return (pts[0] - pts[1]) / (cfg.lane_width_cm / 100.0)
+
+
+HORIZON_WIDTH = 640       # the estimate runs on the image scaled to at most this width
+HORIZON_ANGLES = (15.0, 82.0)   # line angles from the vertical that can be lane sides (deg)
+
+
+def vanishing_row(image: np.ndarray, top: float = 0.2) -> float | None:
+    """Row of the lanes' vanishing point as a fraction of the image height, from the image
+    alone (no camera model): line segments of the lower ``1 - top`` of the image
+    (HoughLinesP on Canny edges of the image scaled to ``HORIZON_WIDTH``) leaning either way
+    by ``HORIZON_ANGLES``; every pair of a left-leaning and a right-leaning segment that meets
+    above both of them, inside the middle 80 % of the columns, votes for its crossing row
+    (weight: the product of the lengths); the weighted median. None when no pair meets.
+    Measured: Udacity P1 0.55-0.58 (its road preset says 0.6), TuSimple 0.30-0.34, rendered
+    UTrack / circuit 0.42-0.45 (the kart camera model: 0.44), granite tubs 0.34-0.38."""
+    import cv2
+
+    h, w = image.shape[:2]
+    s = HORIZON_WIDTH / w if w > HORIZON_WIDTH else 1.0
+    g = image.min(axis=2) if image.ndim == 3 else image
+    if g.dtype != np.uint8:
+        g = np.clip(g, 0, 255).astype(np.uint8)
+    if s != 1.0:
+        g = cv2.resize(g, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    hh, ww = g.shape
+    y0 = int(top * hh)
+    e = cv2.Canny(cv2.GaussianBlur(g[y0:], (5, 5), 0), 50, 150)
+    segs = cv2.HoughLinesP(e, 1, math.pi / 180, 20, minLineLength=0.05 * ww,
+                           maxLineGap=max(1.0, 0.01 * ww))
+    if segs is None or not len(segs):
+        return None
+    x1, y1, x2, y2 = segs.reshape(-1, 4).astype(np.float64).T
+    y1, y2 = y1 + y0, y2 + y0
+    sw = y2 > y1
+    xb, yb = np.where(sw, x2, x1), np.where(sw, y2, y1)
+    xt, yt = np.where(sw, x1, x2), np.where(sw, y1, y2)
+    ang = np.degrees(np.arctan2(xt - xb, yb - yt))
+    length = np.hypot(xt - xb, yb - yt)
+    ok = (np.abs(ang) >= HORIZON_ANGLES[0]) & (np.abs(ang) <= HORIZON_ANGLES[1])
+    lft, rgt = np.flatnonzero(ok & (ang > 0)), np.flatnonzero(ok & (ang < 0))
+    if not lft.size or not rgt.size:
+        return None
+    a = np.tan(np.radians(ang))                  # x = xb + (yb - y) a
+    i, j = (v.ravel() for v in np.meshgrid(lft, rgt, indexing="ij"))
+    with np.errstate(all="ignore"):
+        y = (xb[j] - xb[i] + yb[j] * a[j] - yb[i] * a[i]) / (a[j] - a[i])
+    x = xb[i] + (yb[i] - y) * a[i]
+    keep = (np.isfinite(y) & (x >= 0.1 * ww) & (x <= 0.9 * ww) & (y >= 0)
+            & (y <= np.minimum(yt[i], yt[j]) + 2.0))
+    if not keep.any():
+        return None
+    ys, wts = y[keep], (length[i] * length[j])[keep]
+    o = np.argsort(ys)
+    c = np.cumsum(wts[o])
+    return float(ys[o][int(np.searchsorted(c, 0.5 * c[-1]))] / hh)

@@ -125,3 +125,52 @@ def test_user_settings_stay_on_top_of_the_chosen_base():
     assert det.cfg.hold_frames == 3 and det.cfg.s_max_deg == 20.0
     assert det.cfg.steer_method == "vanishing"          # from the wide base
     assert det.cfg.tophat == load_config("wide").tophat and det.cfg.specular
+
+
+def test_vanishing_row_of_exact_lane_lines():
+    """geometry.vanishing_row from the image alone finds the horizon of the exact synthetic
+    lane lines (camera model: cy - fy tan(pitch)) for two pitches."""
+    from dataclasses import replace
+
+    from lanefollow.geometry import horizon_row, vanishing_row
+
+    for pitch in (3.0, 12.0):
+        cfg = replace(LaneConfig(), pitch_deg=pitch)
+        img = render_lane_image(cfg, 0.0, 0.0, noise=3, seed=2)
+        row = vanishing_row(img)
+        assert row is not None
+        assert abs(row - horizon_row(cfg) / cfg.height) < 0.015, (pitch, row)
+
+
+def test_large_frames_are_detected_at_the_settings_width():
+    """A frame twice the kart camera's size is detected at 848 px and mapped back: the same
+    boundaries (within 1 px at the full size) as the kart size frame, scaled."""
+    from dataclasses import replace
+
+    from lanefollow.adaptive import ScaledDetector
+
+    cfg = LaneConfig()
+    small = render_lane_image(cfg, 10.0, 2.0, noise=0, seed=1)
+    big = cv2.resize(small, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+    ref = LaneDetector(cfg).detect(small)
+    got = ScaledDetector(replace(cfg, width=1696, height=960), cfg.width).detect(big)
+    assert ref.count == 2 and got.count == 2
+    for a, b in ((ref.left, got.left), (ref.right, got.right)):
+        assert mapd(tuple((v + 0.5) * 2 - 0.5 for v in a), b) < 1.0
+
+
+def test_horizon_from_the_image_moves_the_roi():
+    """Larger cameras: a horizon seen in the image far from the settings' (here the kart camera
+    pitched 12 degrees down instead of 3) moves the horizon and ROI top, and it is reported."""
+    from dataclasses import replace
+
+    from lanefollow.geometry import horizon_row
+
+    cfg = replace(LaneConfig(), pitch_deg=12.0)
+    det = AdaptiveDetector(load_config("auto"))
+    for k in range(6):
+        det.detect(render_lane_image(cfg, 5.0 * k, 0.0, noise=3, seed=k))
+    a = det.adaptation()
+    assert a.horizon_source == "image" and "from the image" in a.line()
+    assert abs(a.horizon - horizon_row(cfg) / cfg.height) < 0.015
+    assert a.roi[0] > a.horizon
