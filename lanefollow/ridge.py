@@ -43,24 +43,32 @@ class MarkingFit:
 
 def _profiles(prep: Prepared, p0: np.ndarray, d: np.ndarray, n: np.ndarray, ts: np.ndarray,
               offs: np.ndarray, excluded: list[tuple[float, float, float, float]],
-              smooth: int = 0) -> np.ndarray:
-    """``offs`` is (T, O): the offsets of each profile (they may widen towards the kart)."""
-    """Channel values at p0 + t d + o n (rows: t, columns: o); NaN outside the ROI."""
+              smooth: int = 0) -> tuple[np.ndarray, bool]:
+    """Channel values at p0 + t d + o n (rows: t, columns: o); NaN outside the ROI; and whether
+    any sample is NaN. ``offs`` is (T, O): the offsets of each profile (they may widen towards
+    the kart)."""
     xs = p0[0] + ts[:, None] * d[0] + offs * n[0]
     ys = p0[1] + ts[:, None] * d[1] + offs * n[1]
     mx = (xs - prep.x0).astype(np.float32)
     my = (ys - prep.y0).astype(np.float32)
     h, w = prep.marks.shape
     prof = cv2.remap(prep.marks, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    outside = (mx < 0) | (mx > w - 1) | (my < 0) | (my > h - 1)
-    for ex0, ey0, ex1, ey1 in excluded:
-        outside |= (xs >= ex0) & (xs <= ex1) & (ys >= ey0) & (ys <= ey1)
-    prof[outside] = np.nan
+    # each profile is a straight run of samples: its two end samples bound it
+    ends_x, ends_y = mx[:, [0, -1]], my[:, [0, -1]]
+    some_out = bool(ends_x.min() < 0 or ends_x.max() > w - 1 or ends_y.min() < 0
+                    or ends_y.max() > h - 1)
+    if some_out or excluded:
+        outside = (mx < 0) | (mx > w - 1) | (my < 0) | (my > h - 1)
+        for ex0, ey0, ex1, ey1 in excluded:
+            outside |= (xs >= ex0) & (xs <= ex1) & (ys >= ey0) & (ys <= ey1)
+        some_out = bool(outside.any())
+        if some_out:
+            prof[outside] = np.nan
     if smooth > 1 and len(ts) >= smooth:
         # average neighbouring profiles along the line: worn paint and texture are noise
         # along it, the marking is not
         prof = _nan_running_mean(prof, smooth)
-    return prof
+    return prof, some_out
 
 
 def _nan_running_mean(a: np.ndarray, k: int) -> np.ndarray:
@@ -79,67 +87,93 @@ def _nan_running_mean(a: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-def _nanmean(a: np.ndarray) -> np.ndarray:
+def _nanmean(a: np.ndarray, has_nan: bool = True) -> np.ndarray:
     """Row means ignoring NaN (NaN for all-NaN rows), without numpy's slow nan-functions."""
-    fin = np.isfinite(a)
-    n = fin.sum(axis=1)
+    if not has_nan:
+        return a.sum(axis=1).astype(np.float64) / a.shape[1]
+    fin = ~np.isnan(a)  # the profiles hold no infinities (bilinear samples of a uint8 image)
+    n = np.count_nonzero(fin, axis=1)
     tot = np.where(fin, a, 0.0).sum(axis=1)
-    with np.errstate(all="ignore"):
-        return np.where(n > 0, tot / np.maximum(n, 1), np.nan)
+    return np.where(n > 0, tot / np.maximum(n, 1), np.nan)
 
 
 def _polyfit(t: np.ndarray, c: np.ndarray, deg: int) -> np.ndarray:
     """Least-squares polynomial coefficients, lowest order first (normal equations; t is
     centred and scaled first, so they are well conditioned)."""
-    t0, s = float(t.mean()), float(np.ptp(t)) or 1.0
-    u = (t - t0) / s
+    coef_u, t0, s = _polyfit_u(t, c, deg)
     if deg == 1:
-        suu = float(u @ u)
-        b_u = float(u @ c) / suu if suu > 1e-12 else 0.0
-        a_u = float(c.mean())
+        a_u, b_u = coef_u
         return np.array([a_u - b_u * t0 / s, b_u / s])
-    V = np.vander(u, deg + 1, increasing=True)
-    coef_u = np.linalg.solve(V.T @ V + 1e-12 * np.eye(deg + 1), V.T @ c)
     a, b, q = coef_u  # back to powers of t
     return np.array([a - b * t0 / s + q * t0 * t0 / (s * s), b / s - 2 * q * t0 / (s * s),
                      q / (s * s)])
 
 
-def _polyval(coef: np.ndarray, t: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(t, dtype=np.float64)
-    for k in coef[::-1]:
-        out = out * t + k
-    return out
+def _polyfit_u(t: np.ndarray, c: np.ndarray, deg: int,
+               ) -> tuple[tuple[float, ...], float, float]:
+    """Coefficients in u = (t - t0) / s (lowest order first), t0 and s: the 2x2 / 3x3 normal
+    equations solved in closed form (one small solve per call was most of its time)."""
+    n = t.size
+    t0 = float(t.sum()) / n
+    s = float(t.max() - t.min()) or 1.0
+    u = (t - t0) / s
+    suu = float(u @ u)
+    sc = float(c.sum())
+    suc = float(u @ c)
+    if deg == 1:
+        b_u = suc / suu if suu > 1e-12 else 0.0
+        return (sc / n, b_u), t0, s
+    u2 = u * u
+    su = float(u.sum())
+    su3 = float(u2 @ u)
+    su4 = float(u2 @ u2)
+    su2c = float(u2 @ c)
+    e = 1e-12
+    # symmetric 3x3 [[n, su, suu], [su, suu, su3], [suu, su3, su4]] (+ e I) by Cramer's rule
+    m00, m01, m02, m11, m12, m22 = n + e, su, suu, suu + e, su3, su4 + e
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    if abs(det) < 1e-300:
+        return (sc / n, suc / suu if suu > 1e-12 else 0.0, 0.0), t0, s
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    a = (c00 * sc + c01 * suc + c02 * su2c) / det
+    b = (c01 * sc + c11 * suc + c12 * su2c) / det
+    q = (c02 * sc + c12 * suc + c22 * su2c) / det
+    return (a, b, q), t0, s
 
 
 def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int = 0,
-             half_line: np.ndarray | None = None, paint: float = 255.0,
+             half_line: np.ndarray | None = None, paint: float = 255.0, has_nan: bool = True,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per profile: centre offset, validity and contrast.
+    """Per profile: centre offset, validity and contrast (``has_nan``: whether ``prof`` may
+    hold NaN samples; False takes the faster path for profiles wholly inside the ROI).
 
     Two-sided ridge model first. When ``outward`` (+1/-1: the side of the profile away from the
     lane, along the offsets) and ``half_line`` (half the expected marking width per profile, px)
     are given, a profile whose ridge fails or is much wider than a marking takes the one-sided
     step model instead (see :func:`_step_centres`): a line painted against a bright kerb merges
     with it into one band (or a step to the window's end), and the ridge's centre is then the
-    band's, not the line's."""
-    centre, ok, contrast, width = _ridge_centres(prof, offs, cfg)
+    band's, not the line's. Values of profiles that are not valid are undefined."""
+    centre, ok, contrast, width = _ridge_centres(prof, offs, cfg, has_nan)
     if outward and half_line is not None:
-        with np.errstate(invalid="ignore"):
-            # (the pre-processing blur widens a narrow marking by up to about 2 sigma)
-            sigma = 0.3 * ((max(cfg.blur_ksize, 1) - 1) * 0.5 - 1.0) + 0.8  # OpenCV's default
-            wide = width > cfg.step_wide_band * 2.0 * half_line + 2.0 * sigma
-            need = np.flatnonzero(~ok | wide)
+        # (the pre-processing blur widens a narrow marking by up to about 2 sigma)
+        sigma = 0.3 * ((max(cfg.blur_ksize, 1) - 1) * 0.5 - 1.0) + 0.8  # OpenCV's default
+        wide = width > cfg.step_wide_band * 2.0 * half_line + 2.0 * sigma
+        need = np.flatnonzero(~ok | wide)
         if need.size:
             # the step's bright side must reach step_paint x paint (see _step_centres): a
             # profile with nothing that bright outward of its lane-side fifth is no step
             q = max(2, prof.shape[1] // 5)
             part = prof[need, q:] if outward > 0 else prof[need, :-q]
-            with np.errstate(invalid="ignore"):
-                need = need[np.nan_to_num(part, nan=-np.inf).max(axis=1) >= cfg.step_paint * paint]
+            top = np.fmax.reduce(part, axis=1) if has_nan else part.max(axis=1)
+            need = need[top >= cfg.step_paint * paint]
         if need.size >= 3:  # the profiles the ridge does not explain (a run of 3 or more)
             s_centre, s_ok, s_contrast = _step_centres(prof[need], offs[need], cfg, outward,
-                                                       half_line[need], paint)
+                                                       half_line[need], paint, has_nan)
             use = need[s_ok]
             centre[use] = s_centre[s_ok]
             contrast[use] = s_contrast[s_ok]
@@ -148,7 +182,7 @@ def _centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int =
 
 
 def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: int,
-                  half_line: np.ndarray, paint: float = 255.0,
+                  half_line: np.ndarray, paint: float = 255.0, has_nan: bool = True,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-sided marking model: going outward from the dark lane side, the line's lane-side
     edge is the first rise to a level that holds for a whole marking width (texture further
@@ -159,85 +193,109 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
     markings): shadow edges, puddles and surface texture make steps too, at a fraction of it."""
     n_t, n_o = prof.shape
     p = prof if outward > 0 else prof[:, ::-1]   # lane side first, then outward
-    pf = np.nan_to_num(p, nan=-np.inf)
+    pf = np.nan_to_num(p, nan=-np.inf) if has_nan else p
     step = offs[:, 1] - offs[:, 0]
     q = max(2, n_o // 5)
-    lo = _nanmean(p[:, :q])
+    lo = _nanmean(p[:, :q], has_nan)
     idx = np.arange(n_o)[None, :]
     c_lo, c_hi = n_o // 4, n_o - n_o // 4
     # coarse edge: the first sample from the lane side clearly above the lane side's level
-    rise = ((pf >= (lo + cfg.step_contrast * cfg.ridge_min_contrast)[:, None]) & (idx >= q)
-            & (idx < c_hi))
-    j1 = np.where(rise, idx, n_o).min(axis=1)
+    rise = pf >= (lo + cfg.step_contrast * cfg.ridge_min_contrast)[:, None]
+    rise[:, :q] = False
+    rise[:, c_hi:] = False
+    j1 = np.where(rise.any(axis=1), np.argmax(rise, axis=1), n_o)
     wl = np.clip(np.round(2.0 * half_line / step).astype(int), 1, n_o)
-    band = (idx >= j1[:, None]) & (idx < (j1 + wl)[:, None])
-    vals = np.where(band, p, np.nan)
-    cnt = np.isfinite(vals).sum(axis=1)
-    with np.errstate(all="ignore"):
-        hi = np.where(cnt > 0, np.where(band, np.nan_to_num(p), 0.0).sum(axis=1)
-                      / np.maximum(cnt, 1), np.nan)
+    j1w = j1 + wl
+    band = (idx >= j1[:, None]) & (idx < j1w[:, None])
+    if has_nan:
+        fin = band & ~np.isnan(p)
+        cnt = np.count_nonzero(fin, axis=1)
+        tot = np.where(fin, p, 0.0).sum(axis=1)
+    else:
+        cnt = np.minimum(j1w, n_o) - np.minimum(j1, n_o)
+        tot = np.where(band, p, 0.0).sum(axis=1)
+    hi = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
     contrast = hi - lo
     half = lo + 0.5 * contrast
     # fine edge: the half-height crossing next to the coarse one
-    near = (idx >= (j1 - 3)[:, None]) & (idx <= (j1 + wl)[:, None]) & (idx >= 1)
-    j = np.where(near & (pf >= half[:, None]), idx, n_o).min(axis=1)
+    near = (idx >= (j1 - 3)[:, None]) & (idx <= j1w[:, None])
+    near[:, 0] = False
+    near &= pf >= half[:, None]
+    j = np.where(near.any(axis=1), np.argmax(near, axis=1), n_o)
     rows = np.arange(n_t)
     jc = np.clip(j, 1, n_o - 1)
-    with np.errstate(all="ignore"):
-        a0, a1 = p[rows, jc - 1], p[rows, jc]
-        xe = jc - 1 + np.clip((half - a0) / (a1 - a0), 0.0, 1.0)
-        ok = (j1 >= c_lo) & (j < n_o) & (cnt >= np.maximum(1, (wl + 1) // 2))
-        ok &= np.isfinite(contrast) & (contrast >= cfg.step_contrast * cfg.ridge_min_contrast)
-        ok &= hi >= cfg.step_paint * paint
-        # no dip to the lane side's level across the marking width (a marking, not a spot)
-        low_in = np.where(band, pf, np.inf).min(axis=1)
-        ok &= low_in >= lo + 0.35 * contrast
-        # nothing much brighter further out: a step beside a brighter ridge is a shading or
-        # surface edge next to the marking, and the marking is that ridge
-        beyond = np.where(idx >= (j1 + wl)[:, None], pf, -np.inf).max(axis=1)
-        ok &= beyond <= hi + 2.0 * contrast
-        edge = offs[:, 0] + xe * step                       # offset in the oriented profile
-        centre = (edge if outward > 0 else -edge) + outward * half_line
+    a0, a1 = p[rows, jc - 1], p[rows, jc]
+    xe = jc - 1 + np.clip((half - a0) / (a1 - a0), 0.0, 1.0)
+    ok = (j1 >= c_lo) & (j < n_o) & (cnt >= np.maximum(1, (wl + 1) // 2))
+    ok &= np.isfinite(contrast) & (contrast >= cfg.step_contrast * cfg.ridge_min_contrast)
+    ok &= hi >= cfg.step_paint * paint
+    # no dip to the lane side's level across the marking width (a marking, not a spot)
+    low_in = np.where(band, pf, np.inf).min(axis=1)
+    ok &= low_in >= lo + 0.35 * contrast
+    # nothing much brighter further out: a step beside a brighter ridge is a shading or
+    # surface edge next to the marking, and the marking is that ridge
+    beyond = np.where(idx >= j1w[:, None], pf, -np.inf).max(axis=1)
+    ok &= beyond <= hi + 2.0 * contrast
+    edge = offs[:, 0] + xe * step                       # offset in the oriented profile
+    centre = (edge if outward > 0 else -edge) + outward * half_line
     ok &= np.isfinite(centre)
     return centre, ok, contrast
 
 
-def _ridge_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig,
+def _ridge_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, has_nan: bool = True,
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per profile (two-sided ridge): centre offset, validity, contrast and width (px)."""
+    """Per profile (two-sided ridge): centre offset, validity, contrast and width (px); centre
+    and width are computed only for the profiles whose peak and background levels pass (the
+    others are NaN)."""
     n_t, n_o = prof.shape
     q = max(2, n_o // 5)
-    bg_l, bg_r = _nanmean(prof[:, :q]), _nanmean(prof[:, -q:])
     c_lo, c_hi = n_o // 4, n_o - n_o // 4
+    nan = np.isnan(prof) if has_nan else None
+    bg_l, bg_r = _nanmean(prof[:, :q], has_nan), _nanmean(prof[:, -q:], has_nan)
     central = prof[:, c_lo:c_hi]
-    filled = np.where(np.isnan(central), -np.inf, central)
-    ip = np.argmax(filled, axis=1) + c_lo
+    if nan is not None:
+        central = np.where(nan[:, c_lo:c_hi], -np.inf, central)
+        # near the image border one side of a profile may be outside: use the side that is
+        # there
+        bg_l = np.where(np.isfinite(bg_l), bg_l, bg_r)
+        bg_r = np.where(np.isfinite(bg_r), bg_r, bg_l)
+    ip = np.argmax(central, axis=1) + c_lo
     peak = prof[np.arange(n_t), ip]
-    # near the image border one side of a profile may be outside: use the side that is there
-    bg_l = np.where(np.isfinite(bg_l), bg_l, bg_r)
-    bg_r = np.where(np.isfinite(bg_r), bg_r, bg_l)
     bg = 0.5 * (bg_l + bg_r)
     half = 0.5 * (peak + bg)
     contrast = peak - np.maximum(bg_l, bg_r)
-    below = (prof < half[:, None]) | np.isnan(prof)
-    idx = np.arange(n_o)[None, :]
-    jl = np.where(below & (idx < ip[:, None]), idx, -1).max(axis=1)
-    jr = np.where(below & (idx > ip[:, None]), idx, n_o).min(axis=1)
-    ok = (jl >= 0) & (jr < n_o) & np.isfinite(contrast) & (contrast >= cfg.ridge_min_contrast)
-    ok &= (bg_l < half) & (bg_r < half)
-    rows = np.arange(n_t)
+    # (NaN compares False: a NaN contrast fails here)
+    ok = (contrast >= cfg.ridge_min_contrast) & (bg_l < half) & (bg_r < half)
+    centre = np.full(n_t, np.nan)
+    width = np.full(n_t, np.nan)
+    cand = np.flatnonzero(ok)
+    if not cand.size:
+        return centre, ok, contrast, width
+    # the half-height crossings nearest the peak on either side; the peak itself is above
+    # half height on these profiles (both background levels are below it)
+    pc, hc, ipc = prof[cand], half[cand], ip[cand]
+    below = pc < hc[:, None]
+    if nan is not None:
+        below |= nan[cand]
+    left_of = np.arange(n_o)[None, :] < ipc[:, None]
+    bl, br = below & left_of, below & ~left_of
+    jl = n_o - 1 - np.argmax(bl[:, ::-1], axis=1)
+    jr = np.argmax(br, axis=1)
+    good = bl.any(axis=1) & br.any(axis=1)
+    rows = np.arange(cand.size)
     jl_c, jr_c = np.clip(jl, 0, n_o - 2), np.clip(jr, 1, n_o - 1)
-    with np.errstate(all="ignore"):
-        a0, a1 = prof[rows, jl_c], prof[rows, jl_c + 1]
-        xl = jl_c + (half - a0) / (a1 - a0)
-        b0, b1 = prof[rows, jr_c - 1], prof[rows, jr_c]
-        xr = jr_c - 1 + (b0 - half) / (b0 - b1)
-    step = offs[:, 1] - offs[:, 0]
-    with np.errstate(all="ignore"):
-        centre = offs[:, 0] + 0.5 * (xl + xr) * step
-        width = (xr - xl) * step
-    span = offs[:, -1] - offs[:, 0]
-    ok &= np.isfinite(centre) & (width > 0) & (width <= cfg.ridge_max_width * span)
+    a0, a1 = pc[rows, jl_c], pc[rows, jl_c + 1]
+    xl = jl_c + (hc - a0) / (a1 - a0)
+    b0, b1 = pc[rows, jr_c - 1], pc[rows, jr_c]
+    xr = jr_c - 1 + (b0 - hc) / (b0 - b1)
+    oc = offs[cand]
+    step = oc[:, 1] - oc[:, 0]
+    cc = oc[:, 0] + 0.5 * (xl + xr) * step
+    wc = (xr - xl) * step
+    span = oc[:, -1] - oc[:, 0]
+    ok[cand] = good & np.isfinite(cc) & (wc > 0) & (wc <= cfg.ridge_max_width * span)
+    centre[cand] = cc
+    width[cand] = wc
     return centre, ok, contrast, width
 
 
@@ -255,21 +313,35 @@ def _runs(ok: np.ndarray, min_run: int) -> np.ndarray:
     return out
 
 
+def _median(x: np.ndarray) -> float:
+    """np.median of a 1-D float array (its generic wrappers cost more than the partition)."""
+    n = x.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return 0.5 * (float(part[k - 1]) + float(part[k]))
+
+
 def _robust_line(t: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares c = a + b t with outliers (3 sigma of the MAD) dropped; (coef, inliers)."""
     keep = np.ones(t.size, bool)
     coef = np.zeros(2)
+    n_keep = t.size
+    tk, ck = t, c
     for _ in range(4):
-        if keep.sum() < 3:
+        if n_keep < 3:
             break
-        coef = _polyfit(t[keep], c[keep], 1)
-        a, b = coef
-        r = c - (a + b * t)
-        mad = np.median(np.abs(r[keep])) * 1.4826
-        new = np.abs(r) <= max(3.0 * mad, 0.5)
+        coef = _polyfit(tk, ck, 1)
+        a, b = float(coef[0]), float(coef[1])
+        r = np.abs(c - (a + b * t))
+        mad = _median(r[keep]) * 1.4826
+        new = r <= max(3.0 * mad, 0.5)
         if np.array_equal(new, keep):
             break
         keep = new
+        n_keep = int(np.count_nonzero(keep))
+        tk, ck = t[keep], c[keep]
     return coef, keep
 
 
@@ -278,15 +350,24 @@ def _inside(p: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray
 
 
 def _pca(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, unit direction pointing up the image (dy < 0), and its normal."""
+    """Mean, unit direction pointing up the image (dy < 0), and its normal (the principal axis
+    of the 2x2 scatter matrix in closed form)."""
     m = p.mean(axis=0)
     q = p - m
-    cov = q.T @ q
-    w, v = np.linalg.eigh(cov)
-    u = v[:, int(np.argmax(w))]
-    if u[1] > 0:
-        u = -u
-    return m, u, np.array([-u[1], u[0]])
+    qx, qy = q[:, 0], q[:, 1]
+    sxx, sxy, syy = float(qx @ qx), float(qx @ qy), float(qy @ qy)
+    d = 0.5 * (sxx - syy)
+    r = math.hypot(d, sxy)
+    # eigenvector of the larger eigenvalue lam = (sxx + syy) / 2 + r, from the better
+    # conditioned row of (S - lam I) v = 0
+    vx, vy = (d + r, sxy) if d >= 0 else (sxy, r - d)
+    nv = math.hypot(vx, vy)
+    if nv == 0.0:
+        vx, vy, nv = 1.0, 0.0, 1.0
+    ux, uy = vx / nv, vy / nv
+    if uy > 0:
+        ux, uy = -ux, -uy
+    return m, np.array([ux, uy]), np.array([-uy, ux])
 
 
 CHUNK_PX = 24
@@ -321,9 +402,9 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
             break
         ts = -step[inside]
         o2 = offs(pb[1] + ts * u[1])
-        prof = _profiles(prep, pb, u, nrm, ts, o2, excluded, cfg.ridge_smooth)
+        prof, has_nan = _profiles(prep, pb, u, nrm, ts, o2, excluded, cfg.ridge_smooth)
         hl = None if half_line is None else half_line(pb[1] + ts * u[1], float(u[1]))
-        centre, ok, _ = _centres(prof, o2, cfg, outward, hl, prep.paint)
+        centre, ok, _ = _centres(prof, o2, cfg, outward, hl, prep.paint, has_nan)
         ok &= np.abs(np.nan_to_num(centre, nan=1e9)) <= 0.5 * o2[:, -1]
         if ok.sum() < 0.3 * len(ts):
             break
@@ -340,11 +421,14 @@ def _straight_span(t: np.ndarray, c: np.ndarray, tol: float) -> float:
     line misses a parabola by up to |q| L^2 / 6 over a span L. Only the part of q that the
     centres' noise cannot explain counts: var(q) is about 180 sigma^2 / (N span^4) for N
     centres spread evenly over the span."""
-    span = float(np.ptp(t)) if t.size else 0.0
-    coef = _polyfit(t, c, 2)
-    sigma = float(np.std(c - _polyval(coef, t)))
+    span = float(t.max() - t.min()) if t.size else 0.0
+    (a, b, q_u), t0, s = _polyfit_u(t, c, 2)
+    u = (t - t0) / s
+    res = c - (a + u * (b + q_u * u))
+    n = max(len(t), 1)
+    sigma = math.sqrt(max(0.0, float(res @ res) / n - (float(res.sum()) / n) ** 2))
     q_err = math.sqrt(180.0 / max(len(t), 1)) * sigma / max(span, 1.0) ** 2
-    q = max(0.0, abs(float(coef[2])) - 2.0 * q_err)
+    q = max(0.0, abs(q_u / (s * s)) - 2.0 * q_err)
     return math.sqrt(6.0 * tol / q) if q > 1e-12 else math.inf
 
 
@@ -403,6 +487,14 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float, far_straight: bo
 
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
                 passes: int = 2, side: int = 0) -> MarkingFit | None:
+    """The marking centre line near the coarse line, or None when no marking supports it
+    (see :func:`_fit_marking`)."""
+    with np.errstate(all="ignore"):  # NaN samples outside the ROI and flat profiles
+        return _fit_marking(prep, angle, x_ref, y_ref, cfg, passes, side)
+
+
+def _fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
+                 passes: int = 2, side: int = 0) -> MarkingFit | None:
     """The marking centre line near the coarse line, or None when no marking supports it.
 
     Pass 1 measures centres along the coarse line, follows the marking down to its near end
@@ -455,9 +547,10 @@ def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: L
         n = np.array([-d[1], d[0]])
         ts = np.arange(0.0, length, max(1.0, length / MAX_PROFILES))
         o2 = offs(p0[1] + ts * d[1])
-        prof = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
+        prof, has_nan = _profiles(prep, p0, d, n, ts, o2, excluded, cfg.ridge_smooth)
         centre, ok, contrast = _centres(prof, o2, cfg, outward,
-                                        half_line(p0[1] + ts * d[1], float(d[1])), prep.paint)
+                                        half_line(p0[1] + ts * d[1], float(d[1])), prep.paint,
+                                        has_nan)
         ok = _runs(ok, 3)
         if ok.sum() < min_support:
             return fit
