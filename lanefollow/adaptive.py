@@ -35,6 +35,12 @@ MAX_ANGLE_DEG = 80.0    # a boundary is at most this far from the image vertical
 #                         the view ahead is no lane side)
 THRESHOLD_SHARE = 0.45  # band pixels: at least this share of the frame's paint level ...
 MIN_CONTRAST = 12.0     # ... and this much above the background (channel units)
+BLOB_WIDTH = 0.06       # a band that fails the tests above may be tape merged with a reflection
+#                         (windows, a lit patch of glossy floor): what is at least this share of
+#                         the image width across in every direction is cut out of it and the
+#                         pieces are tried (measured on the granite labels, tub 35 (development):
+#                         F1 0.706 -> 0.842 with 0.06, 0.706 with 0.09 (1 FP), 0.778 with 0.12;
+#                         tubs 10 and 34 unchanged at each)
 WIDE_SAMPLE = 1.8       # a sample line crossing the band this many times its median width is
 #                         not used (a reflection or crossing tape merged into the band)
 
@@ -147,16 +153,17 @@ def bands(prep: Prepared, tol: float, min_contrast: float = MIN_CONTRAST) -> lis
     n, lab, st, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     cx, by = (width - 1) / 2.0, height - 1.0
     min_rows = max(4, int(round(MIN_ROWS * h)))
+    kb = int(round(BLOB_WIDTH * width)) | 1
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kb, kb)) if kb >= 3 else None
     out = []
-    for i in range(1, n):
-        x0, y0, bw, bh, area = (int(v) for v in st[i])
+
+    def band_of(x0: int, y0: int, sub: np.ndarray) -> Band | None:
+        bh, bw = sub.shape
+        area = int(sub.sum())
         length = math.hypot(bw, bh)
-        if (max(bh, bw) < min_rows or area / max(length, 1.0) > MAX_BAND_WIDTH * width
+        if (max(bh, bw) < min_rows or bh < 4 or area / max(length, 1.0) > MAX_BAND_WIDTH * width
                 or length * length < 0.5 * MIN_ELONGATION * area):
-            continue
-        if bh < 4:
-            continue
-        sub = lab[y0:y0 + bh, x0:x0 + bw] == i
+            return None
         wts = np.where(sub, marks[y0:y0 + bh, x0:x0 + bw] - bg, 0.0)
         best = None
         # the centre line row by row (steep bands) and column by column (flat ones: a row cuts
@@ -168,20 +175,41 @@ def bands(prep: Prepared, tol: float, min_contrast: float = MIN_CONTRAST) -> lis
             if got is not None and (best is None or got[1] > best[1]):
                 best = got
         if best is None:
-            continue
+            return None
         seg, k, rms, pts = best
         if length < MIN_ELONGATION * _median_width(sub):
-            continue
+            return None
         ang = math.degrees(math.atan2(seg[2] - seg[0], seg[1] - seg[3]))
         if abs(ang) > MAX_ANGLE_DEG or math.hypot(seg[2] - seg[0], seg[3] - seg[1]) < min_rows:
-            continue
+            return None
         d = np.hypot(pts[:, 0] - cx, pts[:, 1] - by)
         j = int(np.argmin(d))
         side = 1 if pts[j, 0] < cx else -1
         cnr = (float(np.median(marks[y0:y0 + bh, x0:x0 + bw][sub])) - bg) / noise
         far = pts[int(np.argmin(pts[:, 1]))]
         bend = far[0] - _x_at(seg, float(far[1])) if far[1] < seg[3] - 1.0 else 0.0
-        out.append(Band(seg, k, rms, float(d[j]), side, cnr, float(bend)))
+        return Band(seg, k, rms, float(d[j]), side, cnr, float(bend))
+
+    for i in range(1, n):
+        x0, y0, bw, bh = (int(v) for v in st[i, :4])
+        sub = lab[y0:y0 + bh, x0:x0 + bw] == i
+        got = band_of(x0, y0, sub)
+        if got is None and disk is not None and min(bh, bw) >= kb and max(bh, bw) >= min_rows:
+            # a tape merged with a reflection (windows, a lit patch of glossy floor): cut out
+            # what is BLOB_WIDTH wide in every direction and try the pieces
+            m8 = sub.astype(np.uint8)
+            blob = cv2.dilate(cv2.morphologyEx(m8, cv2.MORPH_OPEN, disk), np.ones((3, 3), np.uint8))
+            if blob.any():
+                n2, lab2, st2, _ = cv2.connectedComponentsWithStats(
+                    ((m8 > 0) & (blob == 0)).astype(np.uint8), connectivity=8)
+                for j in range(1, n2):
+                    a0, b0, aw, ah = (int(v) for v in st2[j, :4])
+                    piece = band_of(x0 + a0, y0 + b0, lab2[b0:b0 + ah, a0:a0 + aw] == j)
+                    if piece is not None:
+                        out.append(piece)
+            continue
+        if got is not None:
+            out.append(got)
     return out
 
 

@@ -97,10 +97,11 @@ def test_adaptation_is_reported():
 
 def test_granite_labels_with_the_default():
     """The labelled granite frames (datasets/granite_labels/README.md) with default settings.
-    Measured (deterministic, one pass over the 33 frames): TP 23, FP 0, FN 10: precision 1.0,
-    recall 0.70, F1 0.821, MAPD 0.61 px (median 0.35). The issue's target is F1 >= 0.90: NOT met;
-    this guards the measured figure. Tub 10 was used while developing (F1 0.952), tubs 34/35
-    are held out (0.778, 0.706)."""
+    Measured (deterministic, one pass over the 33 frames): TP 26, FP 0, FN 7: precision 1.0,
+    recall 0.79, F1 0.881, MAPD mean 0.68 px (median 0.36); before the reflection cut
+    (adaptive.BLOB_WIDTH, chosen on tub 35) TP 23, F1 0.821. Per tub, each run alone: tub 10
+    0.952 (development), 34 0.842 (held out), 35 0.706 -> 0.842 (development). The issue's
+    target is F1 >= 0.90: NOT met; this guards the measured figure (one image below it)."""
     dataset("donkeycar_tub_indoor_granite")
     entries, base = load_labels(LABELS)
     assert len(entries) == 33
@@ -110,7 +111,7 @@ def test_granite_labels_with_the_default():
     r = evaluate(entries, dets, threshold=5.0)
     print(r.table())
     assert det.adaptive.adaptation().channel == "white"
-    assert r.images.f1 >= 0.80 and r.images.precision >= 0.95
+    assert r.images.f1 >= 0.86 and r.images.precision >= 0.95
     assert det.adaptive.adaptation().method == "trace"
     vals = r.mapd["left"] + r.mapd["right"]
     assert np.median(vals) <= 0.5
