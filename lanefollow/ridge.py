@@ -387,6 +387,7 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
     was the tangent of its far part. ``pts`` is bottom first; so is the result."""
     cur = pts
     step = np.arange(1.0, CHUNK_PX + 1.0)
+    u_prev: np.ndarray | None = None
     for _ in range(MAX_CHUNKS):
         arc = np.hypot(*(cur - cur[0]).T)
         base = cur[arc <= max(30.0, 2 * CHUNK_PX)]
@@ -395,6 +396,12 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
         if len(base) < 3:
             break
         _, u, nrm = _pca(base)
+        if u_prev is not None and float(u @ u_prev) < 0.0:
+            # the walk turned back (on a flat edge, a puddle's or an arrow's, the direction
+            # pointing up flips with the edge's slight tilt): the next chunk retraces the
+            # last one, and so on for all MAX_CHUNKS
+            break
+        u_prev = u
         pb = cur[0]
         pos = pb[None, :] - step[:, None] * u[None, :]
         inside = _inside(pos, box)
