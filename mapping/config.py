@@ -92,9 +92,17 @@ class MapConfig:
     loop_min_points: int = 20
     loop_max_reproj_px: float = 3.0
     ratio: float = 0.7                     # Lowe ratio test; the thesis' 0.7 (vo.config)
+    # Descriptors the run's own loop vocabulary is trained on (100 per keyframe, at most this
+    # many): k-means cost grows with it; 64 words need far fewer.
+    loop_vocab_samples: int = 50_000
     # --- offline bundle adjustment ---------------------------------------------------------
     ba_huber_px: float = 2.0               # Huber on reprojection (ORB-SLAM: sqrt(5.991) px)
-    ba_max_nfev: int = 30                  # LM iterations per pass
+    ba_max_nfev: int = 30                  # LM iterations of the second (final) pass
+    # The first pass only has to bring the map close enough to tell the outlying observations;
+    # the second pass starts from it. (Measured on the rendered two-lap runs, see
+    # bench/offline_bench.py.)
+    ba_first_pass_iterations: int = 3
+    ba_ordering: str = "COLAMD"            # GTSAM elimination ordering (COLAMD | METIS)
     ba_outlier_px: float = 4.0             # dropped before the second pass (vo.ba: 4 px too)
     ba_min_obs: int = 2
 
@@ -112,6 +120,8 @@ class MapConfig:
             v = getattr(self, name)
             if not v > 0:
                 raise MapError(f"{name} must be > 0, got {v!r}")
+        if self.ba_ordering not in ("COLAMD", "METIS"):
+            raise MapError(f"ba_ordering must be COLAMD|METIS, got {self.ba_ordering!r}")
         if self.lm_ordering not in ("COLAMD", "METIS"):
             raise MapError(f"lm_ordering must be COLAMD|METIS, got {self.lm_ordering!r}")
         if not 0 <= self.reject_settle_tol < 1:

@@ -51,7 +51,8 @@ class LoopSearch:
 # ---------------------------------------------------------------------------------------------
 # candidates
 
-def keyframe_vlads(snapshot, vocab=None, seed: int = 0) -> tuple[object, np.ndarray]:
+def keyframe_vlads(snapshot, vocab=None, seed: int = 0, max_total: int = 50_000,
+                   ) -> tuple[object, np.ndarray]:
     """(vocabulary, K×D VLAD matrix) of the snapshot's keyframes (retrieval.vlad)."""
     from retrieval.vlad import vlad
     from retrieval.vocabulary import sample_descriptors, train_vocabulary
@@ -63,7 +64,8 @@ def keyframe_vlads(snapshot, vocab=None, seed: int = 0) -> tuple[object, np.ndar
     descs = [np.asarray(kf.desc, dtype=np.float32) for kf in kfs]
     if vocab is None:
         # 64 words: the thesis' VLAD vocabulary size (retrieval.config.RetrievalConfig)
-        vocab = train_vocabulary(sample_descriptors(descs, 100, seed), k=64, seed=seed)
+        vocab = train_vocabulary(sample_descriptors(descs, 100, seed, max_total), k=64,
+                                 seed=seed)
     return vocab, np.stack([vlad(d, vocab) for d in descs])
 
 
@@ -74,6 +76,7 @@ def loop_candidates(snapshot, V: np.ndarray, cfg: MapConfig) -> list[tuple[int, 
     ts = np.array([kf.timestamp for kf in kfs])
     pos = {kf.id: n for n, kf in enumerate(kfs)}
     sq = (V.astype(np.float64) ** 2).sum(1)
+    G = V @ V.T                     # all inner products in one product (was one per keyframe)
     out = []
     for b in range(len(kfs)):
         older = np.flatnonzero(ts <= ts[b] - cfg.loop_min_separation_s)
@@ -83,7 +86,7 @@ def loop_candidates(snapshot, V: np.ndarray, cfg: MapConfig) -> list[tuple[int, 
         older = np.array([a for a in older if a not in cov], dtype=np.int64)
         if len(older) == 0:
             continue
-        d2 = sq[older] - 2.0 * V[older] @ V[b] + sq[b]
+        d2 = sq[older] - 2.0 * G[older, b] + sq[b]
         best = np.argsort(d2, kind="stable")[: cfg.loop_top_k]
         out.extend((int(older[k]), b, float(np.sqrt(max(d2[k], 0.0)))) for k in best)
     return out
@@ -139,24 +142,35 @@ def similarity_ransac(Pa: np.ndarray, Pb: np.ndarray, xa: np.ndarray, xb: np.nda
         eb = np.linalg.norm(_project(K, pb) - xb, axis=1)
         return good & (ea < max_px) & (eb < max_px), np.maximum(ea, eb)
 
-    # all hypotheses at once: batched 3-point Umeyama, batched scoring
-    picks = np.argsort(rng.random((iterations, n)), axis=1)[:, :3]
-    Rs, ts, ss = _umeyama_batch(Pb[picks], Pa[picks])
-    ok = np.isfinite(ss) & (ss > 0)
-    if ok.any():
-        Rs, ts, ss = Rs[ok], ts[ok], ss[ok]
-        pa = ss[:, None, None] * np.einsum("mij,nj->mni", Rs, Pb) + ts[:, None, :]
-        pb = np.einsum("mji,mnj->mni", Rs, Pa[None] - ts[:, None, :]) / ss[:, None, None]
-        za, zb = pa[..., 2], pb[..., 2]
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ua = np.stack([fx * pa[..., 0] / za + cx, fy * pa[..., 1] / za + cy], -1)
-            ub = np.stack([fx * pb[..., 0] / zb + cx, fy * pb[..., 1] / zb + cy], -1)
-            ea = np.linalg.norm(ua - xa[None], axis=-1)
-            eb = np.linalg.norm(ub - xb[None], axis=-1)
-        inl = (za > 0) & (zb > 0) & (ea < max_px) & (eb < max_px)
-        k = int(np.argmax(inl.sum(1)))
-        best = inl[k]
+    # hypotheses in batches of 50 (batched 3-point Umeyama, batched scoring), until the best
+    # inlier fraction w makes more unlikely to help: log(1 - 0.999) / log(1 - w^3) samples
+    # (Fischler & Bolles' adaptive count), at most ``iterations``
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    best_count, done = 0, 0
+    while done < iterations:
+        m = min(50, iterations - done)
+        picks = np.argsort(rng.random((m, n)), axis=1)[:, :3]
+        done += m
+        Rs, ts, ss = _umeyama_batch(Pb[picks], Pa[picks])
+        ok = np.isfinite(ss) & (ss > 0)
+        if ok.any():
+            Rs, ts, ss = Rs[ok], ts[ok], ss[ok]
+            pa = ss[:, None, None] * np.einsum("mij,nj->mni", Rs, Pb) + ts[:, None, :]
+            pb = np.einsum("mji,mnj->mni", Rs, Pa[None] - ts[:, None, :]) / ss[:, None, None]
+            za, zb = pa[..., 2], pb[..., 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ea = np.hypot(fx * pa[..., 0] / za + cx - xa[None, :, 0],
+                              fy * pa[..., 1] / za + cy - xa[None, :, 1])
+                eb = np.hypot(fx * pb[..., 0] / zb + cx - xb[None, :, 0],
+                              fy * pb[..., 1] / zb + cy - xb[None, :, 1])
+            inl = (za > 0) & (zb > 0) & (ea < max_px) & (eb < max_px)
+            counts = inl.sum(1)
+            k = int(np.argmax(counts))
+            if counts[k] > best_count:
+                best, best_count = inl[k], int(counts[k])
+        w = best_count / n
+        if w >= 1.0 or (w > 0 and np.log(1e-3) / np.log(1 - w ** 3) <= done):
+            break
     if best.sum() < 3:
         return np.eye(3), np.zeros(3), 1.0, np.zeros(n, dtype=bool)
     # Umeyama weighs 3-D errors, which far (depth-uncertain) points dominate; the refinement
@@ -194,29 +208,87 @@ def _umeyama_batch(src: np.ndarray, dst: np.ndarray
     return R, t, s
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) cross-product matrices of (n, 3) vectors."""
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return S
+
+
+def _proj_jac(K: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of camera points P (n, 3) and d(pixel)/dP (n, 2, 3)."""
+    z = np.maximum(P[:, 2], 1e-9)
+    fx, fy = K[0, 0], K[1, 1]
+    u = np.stack([fx * P[:, 0] / z + K[0, 2], fy * P[:, 1] / z + K[1, 2]], 1)
+    J = np.zeros((len(P), 2, 3))
+    J[:, 0, 0] = fx / z
+    J[:, 0, 2] = -fx * P[:, 0] / z ** 2
+    J[:, 1, 1] = fy / z
+    J[:, 1, 2] = -fy * P[:, 1] / z ** 2
+    return u, J
+
+
 def refine_similarity(R: np.ndarray, t: np.ndarray, s: float, Pa: np.ndarray, Pb: np.ndarray,
-                      xa: np.ndarray, xb: np.ndarray, K: np.ndarray,
+                      xa: np.ndarray, xb: np.ndarray, K: np.ndarray, iterations: int = 20,
                       ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Least-squares (Huber, 1 px) refinement of ``Pa ~ s R Pb + t`` on the reprojection
-    errors of every point in both images."""
-    from scipy.optimize import least_squares
+    """Robust (Huber, 1 px) refinement of ``Pa ~ s R Pb + t`` on the reprojection errors of
+    every point in both images: damped Gauss-Newton with analytic Jacobians on the increments
+    ``R <- exp(w) R, t <- t + dt, s <- s exp(sigma)``, Huber by reweighting each pixel
+    coordinate (the loss scipy's ``least_squares(loss="huber")`` applies), the scale ratio kept
+    within e^-5 .. e^5."""
     from scipy.spatial.transform import Rotation
 
-    def unpack(x):
-        return Rotation.from_rotvec(x[:3]).as_matrix(), x[3:6], float(np.exp(x[6]))
+    def residuals(R_, t_, s_):
+        q = s_ * Pb @ R_.T
+        ua, Ja = _proj_jac(K, q + t_)
+        u_ = Pa - t_
+        pb = (u_ @ R_) / s_
+        ub, Jb = _proj_jac(K, pb)
+        return np.concatenate([(ua - xa).ravel(), (ub - xb).ravel()]), (q, Ja, u_, pb, Jb)
 
-    def res(x):
-        R_, t_, s_ = unpack(x)
-        pa = s_ * Pb @ R_.T + t_
-        pb = ((Pa - t_) @ R_) / s_
-        return np.concatenate([(_project(K, pa) - xa).ravel(), (_project(K, pb) - xb).ravel()])
+    def cost(r):
+        a = np.abs(r)
+        return float(np.sum(np.where(a <= 1.0, 0.5 * r * r, a - 0.5)))
 
-    x0 = np.concatenate([Rotation.from_matrix(R).as_rotvec(), t, [np.log(s)]])
-    x0[6] = np.clip(x0[6], -4.0, 4.0)
-    lo = np.r_[np.full(6, -np.inf), -5.0]            # scale ratio within e^-5 .. e^5
-    sol = least_squares(res, x0, loss="huber", f_scale=1.0, max_nfev=50, x_scale="jac",
-                        bounds=(lo, -lo))
-    return unpack(sol.x)
+    R, t, s = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64), float(s)
+    s = float(np.exp(np.clip(np.log(s), -4.0, 4.0)))
+    r, parts = residuals(R, t, s)
+    c = cost(r)
+    lam = 1e-4
+    n = len(Pa)
+    for _ in range(iterations):
+        q, Ja, u_, pb, Jb = parts
+        # d pa / d(w, dt, sigma) = [-[q]x, I, q]; d pb / d(...) = [R^T [u]x / s, -R^T / s, -pb]
+        Da = np.concatenate([-_skew(q), np.broadcast_to(np.eye(3), (n, 3, 3)), q[:, :, None]],
+                            axis=2)
+        Db = np.concatenate([R.T[None] @ _skew(u_) / s, np.broadcast_to(-R.T / s, (n, 3, 3)),
+                             -pb[:, :, None]], axis=2)
+        J = np.concatenate([(Ja @ Da).reshape(-1, 7), (Jb @ Db).reshape(-1, 7)])
+        a = np.abs(r)
+        w = np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-12))
+        H = J.T @ (J * w[:, None])
+        g = J.T @ (w * r)
+        improved = False
+        while lam < 1e8:
+            dx = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
+            R2 = Rotation.from_rotvec(dx[:3]).as_matrix() @ R
+            t2 = t + dx[3:6]
+            s2 = float(np.exp(np.clip(np.log(s) + dx[6], -5.0, 5.0)))
+            r2, parts2 = residuals(R2, t2, s2)
+            c2 = cost(r2)
+            if c2 <= c:
+                improved = True
+                break
+            lam *= 10
+        if not improved:
+            break
+        rel = (c - c2) / max(c, 1e-300)
+        R, t, s, r, parts, c = R2, t2, s2, r2, parts2, c2
+        lam = max(lam / 10, 1e-7)
+        if rel < 1e-6 or np.abs(dx).max() < 1e-10:
+            break
+    return R, t, s
 
 
 def verify_loop(snapshot, a: int, b: int, cfg: MapConfig, vlad_distance: float = 0.0,
@@ -280,7 +352,7 @@ def find_loops(snapshot, cfg: MapConfig | None = None, vocab=None) -> LoopSearch
 
 
 def _find_loops(snapshot, cfg: MapConfig, vocab, t0: float) -> LoopSearch:
-    _, V = keyframe_vlads(snapshot, vocab)
+    _, V = keyframe_vlads(snapshot, vocab, max_total=cfg.loop_vocab_samples)
     cands = loop_candidates(snapshot, V, cfg)       # per later keyframe, nearest first
     found: dict[int, LoopClosure] = {}
     rejected = []

@@ -88,7 +88,7 @@ def global_bundle_adjustment(snapshot, closed, cfg: MapConfig | None = None) -> 
     """Bundle-adjust ``snapshot``'s keyframes and points starting from the loop-closed
     ``closed`` (:class:`mapping.closure.ClosedRun`)."""
     import gtsam
-    from gtsam.symbol_shorthand import L, X
+    from gtsam.symbol_shorthand import X
 
     from mapping.closure import attach_frames
 
@@ -127,32 +127,46 @@ def global_bundle_adjustment(snapshot, closed, cfg: MapConfig | None = None) -> 
     uniq = np.unique(pp)
     # 3. the factor graph
     cal = gtsam.Cal3_S2(Kmat[0, 0], Kmat[1, 1], 0.0, Kmat[0, 2], Kmat[1, 2])
+    if len(snapshot.points) >= 2 ** 53:
+        raise MapError("too many map points for the bundle adjustment's keys")
     pix = gtsam.noiseModel.Robust.Create(
         gtsam.noiseModel.mEstimator.Huber.Create(cfg.ba_huber_px),
         gtsam.noiseModel.Isotropic.Sigma(2, 1.0))
     rms0 = float(np.sqrt(np.mean(np.sum((_project(kf_new[kk], pts[pp], Kmat) - uv) ** 2, 1))))
 
-    def solve(sel: np.ndarray, init_poses: np.ndarray, init_pts: np.ndarray):
+    def solve(sel: np.ndarray, init_poses: np.ndarray, init_pts: np.ndarray, max_it: int):
+        # points are keyed by their id (small integers; one C++ call inserts a keyframe's
+        # projection factors, which takes keys as doubles, exact below 2^53), keyframes X(n)
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(init_poses[0]),
                                          gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
-        for k, p, (u, v) in zip(kk[sel], pp[sel], uv[sel], strict=True):
-            graph.add(gtsam.GenericProjectionFactorCal3_S2(
-                np.array([u, v]), pix, X(int(k)), L(int(p)), cal))
+        ks, ps, xy = kk[sel], pp[sel], uv[sel]
+        order = np.argsort(ks, kind="stable")
+        ks, ps, xy = ks[order], ps[order], xy[order]
+        starts = np.searchsorted(ks, np.arange(nk + 1))
+        for n in range(nk):
+            lo, hi = starts[n], starts[n + 1]
+            if hi > lo:
+                gtsam.utilities.insertProjectionFactors(
+                    graph, X(n), ps[lo:hi].astype(np.float64), np.ascontiguousarray(xy[lo:hi].T),
+                    pix, cal)
         vals = gtsam.Values()
         for n in range(nk):
             vals.insert(X(n), gtsam.Pose3(init_poses[n]))
-        for p in np.unique(pp[sel]):
-            vals.insert(L(int(p)), init_pts[p])
+        live = np.unique(ps)
+        for p_, q_ in zip(live.tolist(), init_pts[live], strict=True):
+            vals.insert(p_, q_)
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(cfg.ba_max_nfev)
+        params.setMaxIterations(max_it)
         params.setRelativeErrorTol(1e-4)
+        params.setOrderingType(cfg.ba_ordering)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, vals, params)
         out = opt.optimize()
-        P = np.array([out.atPose3(X(n)).matrix() for n in range(nk)])
+        P = np.tile(np.eye(4), (nk, 1, 1))
+        m = np.asarray(gtsam.utilities.extractPose3(out)).reshape(nk, 4, 3)
+        P[:, :3, :3], P[:, :3, 3] = m[:, :3, :], m[:, 3, :]
         Q = init_pts.copy()
-        for p in np.unique(pp[sel]):
-            Q[p] = out.atPoint3(L(int(p)))
+        Q[live] = np.asarray(gtsam.utilities.extractPoint3(out)).reshape(-1, 3)
         return P, Q, int(opt.iterations())
 
     # observations the loop-closed map already explains badly (points that merged wrongly or
@@ -162,12 +176,12 @@ def global_bundle_adjustment(snapshot, closed, cfg: MapConfig | None = None) -> 
     sel = err0 < 2 * cfg.ba_outlier_px
     if np.bincount(kk[sel], minlength=nk).min() < 3:
         sel = np.ones(len(kk), dtype=bool)
-    P1, Q1, it1 = solve(sel, kf_new, pts)
+    P1, Q1, it1 = solve(sel, kf_new, pts, cfg.ba_first_pass_iterations)
     err = np.linalg.norm(_project(P1[kk], Q1[pp], Kmat) - uv, axis=1)
     sel = err < cfg.ba_outlier_px
     if np.bincount(kk[sel], minlength=nk).min() < 3:
         sel = np.ones(len(kk), dtype=bool)      # a keyframe would lose all its points: keep all
-    P2, Q2, it2 = solve(sel, P1, Q1)
+    P2, Q2, it2 = solve(sel, P1, Q1, cfg.ba_max_nfev)
     err2 = np.linalg.norm(_project(P2[kk[sel]], Q2[pp[sel]], Kmat) - uv[sel], axis=1)
     rows = attach_frames(snapshot, closed.kf_ids, P2, s_new)
     return BundleResult(poses=rows, kf_poses=P2, points=Q2[uniq], point_ids=uniq,

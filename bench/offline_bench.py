@@ -1,0 +1,143 @@
+"""`kartvo odometry SOURCE --offline` (issue 11): VO, loop search, Sim(3) pose graph and global
+bundle adjustment on kitti06 frames 0-50 and on rendered two-lap recordings, with the Sim(3) ATE
+after each stage and wall / CPU ms per frame of each stage.
+
+    .venv/bin/python bench/offline_bench.py [--only kitti06,0,1] [--repeat 3]
+        [--set vo.KEY=VALUE] [--set map.KEY=VALUE] [--json OUT.json]
+
+Recordings: kitti06 (real images) and the two-lap centre-camera renders of
+bench/vo_restart_bench.py (indices into its RECORDINGS; rendered once into the kartvo cache).
+The VO settings are the ones ``--offline`` itself uses (``mapping.odometry_ext.offline_vo_config``
+over the VOConfig defaults), the stages the same functions the extension calls.
+
+CPU time is this process's (all its threads), wall time the elapsed time: on the shared 2-core
+machine wall time depends on the other jobs, so ``uptime`` is printed beside every run. Target:
+Sim(3) ATE kitti06 <= 0.024 m, renders <= 0.1 % of the path (COLMAP's, issue 11), <= 60 ms per
+frame on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def load() -> str:
+    return "load {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
+
+
+def run_one(path: Path, vo_over: dict, map_over: dict) -> dict:
+    from mapping.closure import close_loops
+    from mapping.config import MapConfig
+    from mapping.loops import find_loops, score_loops
+    from mapping.odometry_ext import offline_vo_config
+    from mapping.offline import global_bundle_adjustment
+    from vo.config import VOConfig
+    from vo.odometry import run_vo
+    from vo.odometry_report import score
+    from vo.sources import open_source
+    from vo.trajectory import Trajectory
+
+    kw = {"cam": "centre"} if (path / "recording.json").exists() else {}
+    src = open_source(path, **kw)
+    vcfg = replace(offline_vo_config(VOConfig()), **vo_over)
+    mcfg = replace(MapConfig(), **map_over)
+    n = len(src)
+    load0 = load()
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = run_vo(iter(src), src.camera, vcfg)   # frames read and decoded ahead, as the CLI does
+    c1, t1 = time.process_time(), time.perf_counter()
+    search = find_loops(res.map, mcfg)
+    closed = close_loops(res.map, search.loops, mcfg)
+    c2, t2 = time.process_time(), time.perf_counter()
+    ba = global_bundle_adjustment(res.map, closed, mcfg)
+    c3, t3 = time.process_time(), time.perf_counter()
+    gt = src.groundtruth
+    ts = res.trajectory.timestamps
+    s0 = score(gt, res.trajectory)
+    s1 = score(gt, Trajectory(ts, closed.poses))
+    s2 = score(gt, Trajectory(ts, ba.poses))
+    length = s0.gt.path_length()
+    out = {"recording": path.name, "frames": n, "keyframes": len(res.map.keyframes),
+           "path_m": length, "ate_vo": s0.ate_sim3, "ate_loops": s1.ate_sim3,
+           "ate_offline": s2.ate_sim3, "pct_offline": 100 * s2.ate_sim3 / length,
+           "loops": len(search.loops), "load_before": load0, "load_after": load(),
+           "wall_ms": {k: 1000 * v / n for k, v in
+                       (("vo", t1 - t0), ("loops", t2 - t1), ("ba", t3 - t2), ("total", t3 - t0))},
+           "cpu_ms": {k: 1000 * v / n for k, v in
+                      (("vo", c1 - c0), ("loops", c2 - c1), ("ba", c3 - c2), ("total", c3 - c0))}}
+    rv = path / "groundtruth" / "revisits.csv"
+    if rv.exists():
+        import csv
+
+        with open(rv, newline="") as f:
+            fr = np.array([int(r["index"]) for r in csv.DictReader(f)], dtype=np.int64)
+        sc = score_loops(res.map, search.loops, gt.poses, fr)
+        out.update(revisits=sc.revisit_keyframes, found=sc.found, false_loops=sc.false_loops)
+    return out
+
+
+def recordings(only: str | None) -> list[tuple[str, Path]]:
+    from vo_restart_bench import RECORDINGS, recording
+
+    from tests.conftest import data_root
+
+    names = ["kitti06"] + [str(i) for i in range(len(RECORDINGS))]
+    sel = names[:1] + ["0", "1", "2", "3", "5"] if only is None else only.split(",")
+    out = []
+    for s in sel:
+        if s == "kitti06":
+            out.append(("kitti06 0-50", data_root() / "kitti06_vo"))
+        else:
+            r = RECORDINGS[int(s)]
+            out.append((f"{r[0]} {r[1]} {r[2]} {r[3]} fps s{r[4]}", recording(*r)))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", help="comma-separated: kitti06 and/or indices into "
+                                   "vo_restart_bench.RECORDINGS (default kitti06,0,1,2,3,5)")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], metavar="vo|map.KEY=VALUE")
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    over: dict[str, dict] = {"vo": {}, "map": {}}
+    for kv in a.set:
+        key, value = kv.split("=", 1)
+        sec, name = key.split(".", 1)
+        over[sec][name] = ast.literal_eval(value)
+    rows = []
+    print("| recording | frames | kf | revisits found, false | ATE VO | ATE loops | ATE offline "
+          "m (% path) | ms/frame CPU VO+loops+BA=total | wall total | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for label, path in recordings(a.only):
+        for _ in range(a.repeat):
+            r = run_one(path, over["vo"], over["map"])
+            r["label"] = label
+            rows.append(r)
+            c, w = r["cpu_ms"], r["wall_ms"]
+            lp = (f"{r['found']}/{r['revisits']}, {r['false_loops']}" if "found" in r
+                  else f"{r['loops']} loops")
+            print(f"| {label} | {r['frames']} | {r['keyframes']} | {lp} | {r['ate_vo']:.4f} | "
+                  f"{r['ate_loops']:.4f} | {r['ate_offline']:.4f} ({r['pct_offline']:.3f} %) | "
+                  f"{c['vo']:.0f}+{c['loops']:.0f}+{c['ba']:.0f}={c['total']:.0f} | "
+                  f"{w['total']:.0f} | {r['load_before']} |", flush=True)
+            if a.json:
+                a.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
