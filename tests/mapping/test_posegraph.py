@@ -229,3 +229,27 @@ def test_position_priors_pin_the_graph_to_the_map(sim3):
         assert 0.4 * a0 < a1 < 0.8 * a0, (a0, a1)
     with pytest.raises(MapError, match="position prior refers"):
         dataclasses.replace(g, prior_i=np.array([0, 20, 40, 99]))
+
+
+@pytest.mark.parametrize("sim3", [False, True])
+def test_fast_solve_ends_where_plain_lm_ends(sim3):
+    """Gauss-Newton steps with the LM fallback, METIS, and the rejection pass's early first stop
+    (the defaults) reach the solution of GTSAM's plain LM run to convergence in both passes
+    (COLAMD, no early stop): the same rejected loops, poses within 1 mm on a 20 m ring."""
+    from dataclasses import replace
+
+    from mapping.graphsim import drift_graph
+
+    truth = _ring(400, 20.0)
+    g = drift_graph(np.concatenate([truth, truth[1:]]), seed=2, wrong_fraction=0.2,
+                    min_gap=150).graph
+    if sim3:
+        g = chain_graph(g.poses, np.stack([g.edge_i, g.edge_j], 1)[g.edge_loop],
+                        g.edge_T[g.edge_loop], sim3=True)
+    fast = optimise(g, MapConfig())
+    plain = optimise(g, replace(MapConfig(), lm_gauss_newton_steps=False, lm_ordering="COLAMD",
+                                reject_settle_tol=0.0))
+    assert fast.loops.rejected.any()
+    np.testing.assert_array_equal(fast.loops.rejected, plain.loops.rejected)
+    assert np.abs(fast.poses[:, :3, 3] - plain.poses[:, :3, 3]).max() < 1e-3
+    np.testing.assert_allclose(fast.loops.residual_after, plain.loops.residual_after, atol=0.05)
