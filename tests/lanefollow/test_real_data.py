@@ -3,13 +3,15 @@ figures are what the detector reaches now, with a small margin."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
 from lanefollow.boundaries import LaneDetector
 from lanefollow.config import load_config
-from lanefollow.evaluate import ego_segments_from_instances, evaluate, load_labels
+from lanefollow.evaluate import ego_segments_from_instances, evaluate, load_labels, mapd
 from tests.conftest import dataset
 
 
@@ -119,8 +121,9 @@ def test_granite_tub_drive_with_the_default():
     frames with |steer| >= 0.5 from the drive start (the operator's first steer command,
     evaluate.drive_start; the frames before show the operator at the laptop), a frame without a
     steer counting as a miss. The tub logs + = right: steer -1 runs are left bends (checked on
-    frames 172-200 of tub 10). Measured: 0.751 on 555 frames (tub 10, used while developing:
-    0.798; tub 35: 0.747). The issue's target 0.85 is NOT met."""
+    frames 172-200 of tub 10). Measured: 0.759 on 555 frames (tub 10, used while developing:
+    0.798; tub 35: 0.743); before the reflection cut of adaptive.BLOB_WIDTH 0.751. The issue's
+    target 0.85 is NOT met."""
     from lanefollow.cli import steer_series
     from lanefollow.evaluate import drive_start, sign_agreement
 
@@ -131,3 +134,70 @@ def test_granite_tub_drive_with_the_default():
     agree, n = sign_agreement(s["derived"], s["manual"], s["source"] != 4, 0.5, start)
     print(f"sign agreement {agree:.3f} on {n} frames")
     assert n == 555 and agree >= 0.72
+
+
+TUSIMPLE_LABELS = (Path(__file__).resolve().parents[2] / "datasets" / "tusimple_labels"
+                   / "labels.json")
+
+
+def _paint_centre(white: np.ndarray, seg, t: float, half: float = 9.0) -> float | None:
+    """Signed offset (px, along the row) of the white-channel half-maximum midpoint from the
+    segment at fraction ``t`` of it, or None where no paint peak stands out there."""
+    x1, y1, x2, y2 = seg
+    y = int(round(y1 + t * (y2 - y1)))
+    xl = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+    a, b = int(xl - half), int(xl + half) + 1
+    if a < 0 or b > white.shape[1]:
+        return None
+    row = white[y, a:b].astype(float)
+    k = int(np.argmax(row))
+    bg = float(np.median(white[y, max(0, a - 20):b + 20]))
+    if row[k] - bg < 40 or k in (0, len(row) - 1):
+        return None
+    above = np.flatnonzero(row >= 0.5 * (row[k] + bg))
+    return float(a + 0.5 * (above.min() + above.max()) - xl)
+
+
+def test_tusimple_paint_labels_lie_on_the_paint_and_the_masks_do_not():
+    """datasets/tusimple_labels: each label lies on its marking's centre (an independent check:
+    row half-maximum midpoints where a dash crosses the segment, median offset within 1.5 px),
+    while the TuSimple mask segments lie a median MAPD 5.9 px from them (7 of 12 sides over the
+    evaluation's 5 px threshold): why the mask segments are not used as the ground truth."""
+    dataset("lanes_tusimple_lanenet")
+    entries, base = load_labels(TUSIMPLE_LABELS)
+    assert len(entries) == 6
+    off, far = [], []
+    for e in entries:
+        white = cv2.imread(str(base / e["file"])).min(axis=2)
+        for side in ("left", "right"):
+            seg = e[side]
+            assert seg is not None and seg[1] > seg[3]
+            got = [_paint_centre(white, seg, t) for t in np.linspace(0.0, 1.0, 21)]
+            got = [g for g in got if g is not None]
+            assert len(got) >= 3, (e["file"], side)
+            off.append(abs(float(np.median(got))))
+            far.append(mapd(e[f"mask_{side}"], seg))
+    print("label offsets from the paint", np.round(off, 2), "mask MAPD", np.round(far, 2))
+    assert max(off) <= 1.5                     # measured: 0.03-1.12 px
+    assert np.median(far) >= 4.0 and sum(f > 5.0 for f in far) >= 5   # measured 5.9 px, 7
+
+
+def test_tusimple_with_the_default():
+    """The adaptive default on the six TuSimple frames (1280x720, concrete, worn dashes with
+    raised markers) against the paint-centre labels. Measured: image F1 0.0 (TP 0, FN 6); sides
+    1 of 12 within 5 px (MAPD 0.47), the others missed or on another line. The issue's target
+    F1 >= 0.90 is NOT met. What it shows: the horizon from the image (0.30-0.34 of the height
+    per frame; the kart settings assume 0.44) moves the ROI top to 0.39; the kart profile wins
+    the profile trial because the road settings (marking contrast >= 70, centre rms <= 1 px
+    at 960 px) find almost nothing on these dashes (their contrast 25-50, centre rms 1.2-2.6
+    px); see the session report."""
+    dataset("lanes_tusimple_lanenet")
+    entries, base = load_labels(TUSIMPLE_LABELS)
+    det = LaneDetector(load_config("auto"))
+    dets = {e["file"]: det.detect(cv2.imread(str(base / e["file"]))).to_json() for e in entries}
+    r = evaluate(entries, dets, threshold=5.0)
+    print(r.table())
+    a = det.adaptive.adaptation()
+    assert a.horizon_source == "image" and 0.29 <= a.horizon <= 0.35 and a.roi[0] > a.horizon
+    assert r.sides["left"].fp + r.sides["right"].fp == 0
+    assert r.sides["left"].tp + r.sides["right"].tp >= 1     # measured 1 of 12
