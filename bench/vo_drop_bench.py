@@ -6,7 +6,7 @@ their ratio and the spread of the ratio over resamplings of the patterns.
 
     .venv/bin/python bench/vo_drop_bench.py [--patterns 10] [--starts 0,1,2] [--no-read-ahead]
         [--features sift --matcher bf] [--set ratio=0.8] [--json OUT.json]
-        [--source RECORDING --cam centre --frames 100]
+        [--source RECORDING --cam centre --frames 100] [--save-traj DIR]
 
 Run it under ``OPENCV_FOR_THREADS_NUM=1`` (or other values) to see the thread-count spread.
 """
@@ -47,10 +47,13 @@ def step_pattern(seed: int, start: int, n: int) -> list[int]:
 
 
 def run_ids(images: list[np.ndarray], gt: np.ndarray, camera, ids: list[int], cfg: VOConfig,
-            read_ahead: bool = True) -> float:
-    """Sim(3) ATE (m) of the VO over frames ``ids``, their timestamps the positions 0, 1, ..."""
+            read_ahead: bool = True, save: Path | None = None) -> float:
+    """Sim(3) ATE (m) of the VO over frames ``ids``, their timestamps the positions 0, 1, ...
+    ``save``: also write the frame ids and estimated poses there (``.npz``)."""
     frames = [(float(k), images[i]) for k, i in enumerate(ids)]
     res = run_vo(frames, camera, cfg, read_ahead=read_ahead)
+    if save is not None:
+        np.savez(save, ids=np.array(ids), poses=res.trajectory.poses)
     return float(ate(gt[ids], res.trajectory.poses, "sim3").rmse)
 
 
@@ -68,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a VOConfig setting (Python literal), e.g. ba_anchors=3")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--save-traj", type=Path, metavar="DIR",
+                    help="write each run's frame ids and poses to DIR/<run>.npz")
     a = ap.parse_args(argv)
     if a.source is None:
         src = open_source(DATA / "kitti06_vo")
@@ -82,12 +87,20 @@ def main(argv: list[str] | None = None) -> int:
     starts = [int(s) for s in a.starts.split(",")]
     ra = not a.no_read_ahead
     t0 = time.perf_counter()
-    e_all = {s: run_ids(images, gt, src.camera, list(range(s, n)), cfg, ra) for s in starts}
+    save = a.save_traj
+    if save is not None:
+        save.mkdir(parents=True, exist_ok=True)
+
+    def where(name: str) -> Path | None:
+        return None if save is None else save / f"{name}.npz"
+
+    e_all = {s: run_ids(images, gt, src.camera, list(range(s, n)), cfg, ra, where(f"all-s{s}"))
+             for s in starts}
     e_drop: dict[tuple[int, int], float] = {}
     for seed in range(a.seed0, a.seed0 + a.patterns):
         for s in starts:
             e_drop[(seed, s)] = run_ids(images, gt, src.camera, step_pattern(seed, s, n), cfg,
-                                        ra)
+                                        ra, where(f"p{seed}-s{s}"))
             print(f"pattern {seed} start {s}: {e_drop[(seed, s)]:.4f} m", flush=True)
     m_all = float(np.median(list(e_all.values())))
     m_drop = float(np.median(list(e_drop.values())))
