@@ -127,89 +127,6 @@ def bench_one(name: str, truth: np.ndarray, isam2: bool, repeat: int = 1) -> lis
     return rows
 
 
-def offline_one(rec: Path | str, label: str) -> str:
-    from mapping.closure import close_loops
-    from mapping.loops import find_loops, score_loops
-    from mapping.offline import global_bundle_adjustment
-    from vo.config import VOConfig
-    from vo.odometry import run_vo
-    from vo.odometry_report import score
-    from vo.sources import open_source
-    from vo.trajectory import Trajectory
-
-    rec = Path(rec)
-    kw = {"cam": "centre"} if (rec / "recording.json").exists() else {}
-    src = open_source(rec, **kw)
-    n = len(src)
-    cfg = MapConfig()
-    c0, t0 = time.process_time(), time.perf_counter()
-    res = run_vo(iter(src), src.camera, VOConfig(features="sift", matcher="bf"))
-    c1, t1 = time.process_time(), time.perf_counter()
-    search = find_loops(res.map, cfg)
-    closed = close_loops(res.map, search.loops, cfg)
-    c2, t2 = time.process_time(), time.perf_counter()
-    ba = global_bundle_adjustment(res.map, closed, cfg)
-    c3, t3 = time.process_time(), time.perf_counter()
-    gt = src.groundtruth
-    ts = res.trajectory.timestamps
-    s0 = score(gt, res.trajectory)
-    s1 = score(gt, Trajectory(ts, closed.poses))
-    s2 = score(gt, Trajectory(ts, ba.poses))
-    path = s0.gt.path_length()
-    rv = rec / "groundtruth" / "revisits.csv"
-    if rv.exists():
-        import csv
-
-        with open(rv, newline="") as f:
-            frames = np.array([int(r["index"]) for r in csv.DictReader(f)], dtype=np.int64)
-        sc = score_loops(res.map, search.loops, gt.poses, frames)
-        loops = f"{sc.found}/{sc.revisit_keyframes} ({sc.recall:.2f}), {sc.false_loops} false"
-    else:
-        loops = f"{len(search.loops)} loops (no revisits file)"
-
-    def ms(a: float, b: float) -> str:
-        return f"{1000 * a / n:.0f}/{1000 * b / n:.0f}"
-
-    def pct(a: float) -> str:
-        return f"{a:.4f} ({100 * a / path:.3f} %)"
-
-    return (f"| {label} | {n} | {len(res.map.keyframes)} | {loops} | {pct(s0.ate_sim3)} | "
-            f"{pct(s1.ate_sim3)} | {pct(s2.ate_sim3)} | "
-            f"{ms(t1 - t0, c1 - c0)} | {ms(t2 - t1, c2 - c1)} | {ms(t3 - t2, c3 - c2)} | "
-            f"{ms(t3 - t0, c3 - c0)} |")
-
-
-def render_cached(track: str, seed: int, direction: str = "ccw") -> Path:
-    from vo.demo import cache_dir, ensure_recording
-    from vo.sim.record import render_recording
-
-    if (track, seed, direction) == ("utrack", 1, "ccw"):
-        return ensure_recording(quick=False)
-    out = cache_dir() / f"loops-{track}-2lap-seed{seed}" if direction == "ccw" else \
-        cache_dir() / f"loops-{track}-{direction}-2lap-seed{seed}"
-    if not (out / "COMPLETE").exists():
-        render_recording(track=track, laps=2, seed=seed, out=out, cameras=("centre",),
-                         direction=direction, progress=False)
-    return out
-
-
-def main_offline(specs: list[str]) -> None:
-    from tests.conftest import data_root
-
-    print("| recording | frames | keyframes | revisits closed, false loops | ATE VO m | ATE "
-          "loops m | ATE offline m | VO ms/frame wall/CPU | loops | BA | total |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for spec in specs:
-        if spec == "kitti06":
-            print(offline_one(data_root() / "kitti06_vo", "kitti06 0-50"), flush=True)
-            continue
-        parts = spec.split(":")
-        track, seed = parts[0], int(parts[1])
-        direction = parts[2] if len(parts) > 2 else "ccw"
-        rec = render_cached(track, seed, direction)
-        print(offline_one(rec, f"{track} seed {seed} {direction}"), flush=True)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 20000])
@@ -217,13 +134,7 @@ def main() -> None:
     ap.add_argument("--no-kitti", action="store_true")
     ap.add_argument("--repeat", type=int, default=3,
                     help="solves per graph up to 5 000 poses (median and range reported)")
-    ap.add_argument("--offline", action="store_true", help="the --offline pipeline instead")
-    ap.add_argument("--recordings", nargs="+", default=[
-        "kitti06", "utrack:1", "circuit:1", "utrack:2", "circuit:2", "utrack:3:cw"])
     args = ap.parse_args()
-    if args.offline:
-        main_offline(args.recordings)
-        return
     print("| graph | poses | loops (true+wrong) | wall s | CPU s | iterations | bare LM wall "
           "s | bare LM CPU s | bare LM iterations | CPU ratio optimise/bare | ATE m | wrong "
           "down-weighted |")

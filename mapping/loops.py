@@ -352,6 +352,10 @@ def find_loops(snapshot, cfg: MapConfig | None = None, vocab=None) -> LoopSearch
 
 
 def _find_loops(snapshot, cfg: MapConfig, vocab, t0: float) -> LoopSearch:
+    ts = [kf.timestamp for kf in snapshot.keyframes]
+    if max(ts) - min(ts) < cfg.loop_min_separation_s:
+        # no keyframe pair is far enough apart in time to be a candidate: skip the vocabulary
+        return LoopSearch((), 0, (), time.perf_counter() - t0)
     _, V = keyframe_vlads(snapshot, vocab, max_total=cfg.loop_vocab_samples)
     cands = loop_candidates(snapshot, V, cfg)       # per later keyframe, nearest first
     found: dict[int, LoopClosure] = {}
