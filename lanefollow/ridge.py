@@ -87,11 +87,13 @@ def _nan_running_mean(a: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-def _nanmean(a: np.ndarray, has_nan: bool = True) -> np.ndarray:
-    """Row means ignoring NaN (NaN for all-NaN rows), without numpy's slow nan-functions."""
+def _nanmean(a: np.ndarray, has_nan: bool = True, nan: np.ndarray | None = None,
+             ) -> np.ndarray:
+    """Row means ignoring NaN (NaN for all-NaN rows), without numpy's slow nan-functions
+    (``nan``: ``a``'s NaN mask when known)."""
     if not has_nan:
         return a.sum(axis=1).astype(np.float64) / a.shape[1]
-    fin = ~np.isnan(a)  # the profiles hold no infinities (bilinear samples of a uint8 image)
+    fin = ~(np.isnan(a) if nan is None else nan)  # (the profiles hold no infinities)
     n = np.count_nonzero(fin, axis=1)
     tot = np.where(fin, a, 0.0).sum(axis=1)
     return np.where(n > 0, tot / np.maximum(n, 1), np.nan)
@@ -193,7 +195,7 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
     markings): shadow edges, puddles and surface texture make steps too, at a fraction of it."""
     n_t, n_o = prof.shape
     p = prof if outward > 0 else prof[:, ::-1]   # lane side first, then outward
-    pf = np.nan_to_num(p, nan=-np.inf) if has_nan else p
+    pf = np.where(np.isnan(p), -np.inf, p) if has_nan else p
     step = offs[:, 1] - offs[:, 0]
     q = max(2, n_o // 5)
     lo = _nanmean(p[:, :q], has_nan)
@@ -204,7 +206,7 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
     rise[:, :q] = False
     rise[:, c_hi:] = False
     j1 = np.where(rise.any(axis=1), np.argmax(rise, axis=1), n_o)
-    wl = np.clip(np.round(2.0 * half_line / step).astype(int), 1, n_o)
+    wl = np.minimum(np.maximum(np.round(2.0 * half_line / step).astype(int), 1), n_o)
     j1w = j1 + wl
     band = (idx >= j1[:, None]) & (idx < j1w[:, None])
     if has_nan:
@@ -223,9 +225,9 @@ def _step_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, outward: 
     near &= pf >= half[:, None]
     j = np.where(near.any(axis=1), np.argmax(near, axis=1), n_o)
     rows = np.arange(n_t)
-    jc = np.clip(j, 1, n_o - 1)
+    jc = np.minimum(np.maximum(j, 1), n_o - 1)
     a0, a1 = p[rows, jc - 1], p[rows, jc]
-    xe = jc - 1 + np.clip((half - a0) / (a1 - a0), 0.0, 1.0)
+    xe = jc - 1 + np.minimum(np.maximum((half - a0) / (a1 - a0), 0.0), 1.0)
     ok = (j1 >= c_lo) & (j < n_o) & (cnt >= np.maximum(1, (wl + 1) // 2))
     ok &= np.isfinite(contrast) & (contrast >= cfg.step_contrast * cfg.ridge_min_contrast)
     ok &= hi >= cfg.step_paint * paint
@@ -251,7 +253,11 @@ def _ridge_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, has_nan:
     q = max(2, n_o // 5)
     c_lo, c_hi = n_o // 4, n_o - n_o // 4
     nan = np.isnan(prof) if has_nan else None
-    bg_l, bg_r = _nanmean(prof[:, :q], has_nan), _nanmean(prof[:, -q:], has_nan)
+    if nan is None:
+        bg_l, bg_r = _nanmean(prof[:, :q], False), _nanmean(prof[:, -q:], False)
+    else:
+        bg_l, bg_r = _nanmean(prof[:, :q], True, nan[:, :q]), _nanmean(prof[:, -q:], True,
+                                                                       nan[:, -q:])
     central = prof[:, c_lo:c_hi]
     if nan is not None:
         central = np.where(nan[:, c_lo:c_hi], -np.inf, central)
@@ -283,7 +289,7 @@ def _ridge_centres(prof: np.ndarray, offs: np.ndarray, cfg: LaneConfig, has_nan:
     jr = np.argmax(br, axis=1)
     good = bl.any(axis=1) & br.any(axis=1)
     rows = np.arange(cand.size)
-    jl_c, jr_c = np.clip(jl, 0, n_o - 2), np.clip(jr, 1, n_o - 1)
+    jl_c, jr_c = np.minimum(jl, n_o - 2), np.maximum(jr, 1)   # (argmax: 0 <= j < n_o)
     a0, a1 = pc[rows, jl_c], pc[rows, jl_c + 1]
     xl = jl_c + (hc - a0) / (a1 - a0)
     b0, b1 = pc[rows, jr_c - 1], pc[rows, jr_c]
@@ -412,7 +418,7 @@ def _extend_near(prep: Prepared, pts: np.ndarray, offs: Callable[[np.ndarray], n
         prof, has_nan = _profiles(prep, pb, u, nrm, ts, o2, excluded, cfg.ridge_smooth)
         hl = None if half_line is None else half_line(pb[1] + ts * u[1], float(u[1]))
         centre, ok, _ = _centres(prof, o2, cfg, outward, hl, prep.paint, has_nan)
-        ok &= np.abs(np.nan_to_num(centre, nan=1e9)) <= 0.5 * o2[:, -1]
+        ok &= np.abs(centre) <= 0.5 * o2[:, -1]   # (NaN compares False)
         if ok.sum() < 0.3 * len(ts):
             break
         new = pb[None, :] + ts[ok, None] * u[None, :] + centre[ok, None] * nrm[None, :]
@@ -522,8 +528,8 @@ def _fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: 
     def offs(y: np.ndarray) -> np.ndarray:
         """Profile offsets at image rows ``y``: a marking's width grows in proportion to the
         distance below the horizon (flat ground), so does the window."""
-        h = np.full(np.shape(y), hw) if cfg.ridge_per_row <= 0 else np.clip(
-            cfg.ridge_per_row * (np.asarray(y) - y_h), hw, hw_max)
+        h = np.full(np.shape(y), hw) if cfg.ridge_per_row <= 0 else np.minimum(
+            np.maximum(cfg.ridge_per_row * (np.asarray(y) - y_h), hw), hw_max)
         return h[:, None] * unit[None, :]
 
     # one-sided (step) model for a boundary whose side is known (+1 left, -1 right): the
