@@ -48,11 +48,6 @@ class VOConfig:
     refine_matches: bool = True
     refine_window: int = 11
     refine_fb_max_px: float = 1.0     # forward-backward check of the refinement
-    # Refine with the patch's scale change too (from the keypoints' size ratio, then fitted):
-    # translation-only LK loses the patches that grew over a longer step (kitti06 pairs 3
-    # frames apart: 36 % refined; with the scale 78 %).
-    refine_scale: bool = False
-    refine_min_zncc: float = 0.8      # ... kept if the aligned patches correlate this well
     # KLT tracks kept alive (topped up at each keyframe), 11 px windows, 10 LK iterations, no
     # forward-backward pass: outliers are removed by PnP RANSAC (mapped tracks) and the epipolar
     # gate below (unmapped ones) instead. Measured against 1000 tracks / 15 px / 30 iterations /
@@ -119,12 +114,6 @@ class VOConfig:
     kf_critical_points: int = 40
     tri_min_angle_deg: float = 0.5      # triangulation: minimum ray angle
     tri_max_reproj_px: float = 2.0
-    # A correspondence without a map point whose feature the keyframe had matched to older
-    # keyframes (a track that never triangulated, mostly for too small a ray angle) is
-    # triangulated between the new keyframe and the oldest of up to this many keyframes back
-    # along the track, checked in every keyframe between, and observed by all (0 = only the
-    # last keyframe and the new one).
-    tri_track_keyframes: int = 0
     # ---- bundle adjustment ------------------------------------------------------------------
     ba_window: int = 7                  # keyframes in the sliding window (0 = no BA)
     # Levenberg-Marquardt iterations per window (at most), stopping once a step lowers the cost
@@ -217,8 +206,7 @@ class VOConfig:
         at_least = {"klt_max_iter": 1, "klt_features": 50, "klt_min_tracks": 0,
                     "orb_fast_threshold": 1, "min_inliers": 5,
                     "min_pnp_points": 4, "pnp_iterations": 1, "kf_min_points": 0,
-                    "kf_max_gap": 1, "kf_critical_points": 0, "tri_track_keyframes": 0,
-                    "ba_iterations": 1, "ba_every": 1,
+                    "kf_max_gap": 1, "kf_critical_points": 0, "ba_iterations": 1, "ba_every": 1,
                     "ground_min_points": 3, "max_lost": 0}
         for name, lo in at_least.items():
             if getattr(self, name) < lo:
@@ -239,8 +227,6 @@ class VOConfig:
                 bad(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.essential_prob < 1:
             bad(f"essential_prob must be in (0, 1), got {self.essential_prob}")
-        if not -1 <= self.refine_min_zncc <= 1:
-            bad(f"refine_min_zncc must be in [-1, 1], got {self.refine_min_zncc}")
         if not 0 < self.kf_min_tracked_ratio <= 1:
             bad(f"kf_min_tracked_ratio must be in (0, 1], got {self.kf_min_tracked_ratio}")
         if not 0 <= self.ground_max_tilt_deg < 90:

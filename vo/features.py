@@ -22,7 +22,6 @@ class Features:
     xy: np.ndarray
     descriptors: np.ndarray | None
     response: np.ndarray
-    size: np.ndarray | None = None   # keypoint diameter in full-size pixels (None: unknown)
 
     def __len__(self) -> int:
         return len(self.xy)
@@ -38,8 +37,7 @@ class Features:
 
     def subset(self, idx: np.ndarray) -> Features:
         d = None if self.descriptors is None else self.descriptors[idx]
-        return Features(self.xy[idx], d, self.response[idx],
-                        None if self.size is None else self.size[idx])
+        return Features(self.xy[idx], d, self.response[idx])
 
 
 def grid_select(xy: np.ndarray, response: np.ndarray, size: tuple[int, int], n: int,
@@ -161,10 +159,9 @@ class FeatureExtractor:
             return Features.empty(self.dim, self.binary)
         xy = self._full_xy(np.array([k.pt for k in kps], dtype=np.float64))
         resp = np.array([k.response for k in kps], dtype=np.float64)
-        size = np.array([k.size for k in kps], dtype=np.float64) / self.scale
         if self.kind == "rootsift":
             desc = rootsift(desc)
-        return Features(xy, desc, resp, size)
+        return Features(xy, desc, resp)
 
     def _spread(self, kps, shape, n):
         if not kps:

@@ -23,7 +23,7 @@ from vo.config import VOConfig
 from vo.features import FeatureExtractor, Features
 from vo.matching import DescriptorMatcher
 from vo.pose import epipolar_errors_px, inv_T
-from vo.tracking import KLTTracker, TrackResult, align_scaled, occupancy_mask
+from vo.tracking import KLTTracker, occupancy_mask
 from vo.vomap import Keyframe, Observation
 
 __all__ = ["DescriptorFrontend", "Frontend", "KLTFrontend", "KeyframeFeatures", "PreparedFrame",
@@ -129,8 +129,6 @@ class DescriptorFrontend(Frontend):
                                          mutual=cfg.mutual)
         self.refiner = (KLTTracker(cfg.refine_window, 1, cfg.refine_fb_max_px)
                         if cfg.refine_matches else None)
-        self._kf_size: np.ndarray | None = None    # the keyframe's keypoint sizes
-        self._kf_float: np.ndarray | None = None   # its grey image as float32 (refine_scale)
 
     def prepare(self, image: np.ndarray) -> PreparedFrame:
         feats = self._extractor_here().extract(image)
@@ -147,42 +145,15 @@ class DescriptorFrontend(Frontend):
         if pyr is not None and self._kf_pyr is not None and len(q):
             # sub-pixel refinement: align each keyframe patch in this (full-size) image,
             # starting at the matched keypoint, so the correspondence is patch-exact
-            tr = self._refine(pyr, kf.raw_xy[t], raw, feats, q, t)
+            tr = self.refiner.track(self._kf_pyr, pyr, kf.raw_xy[t], init=raw)
             ok = tr.ok & (np.linalg.norm(tr.xy - raw, axis=1) < 2.5)
             raw = np.where(ok[:, None], tr.xy, raw)
             feats_u = feats_u.copy()
             feats_u[q] = self.camera.undistort_points(raw)
-            feats = Features(feats.xy.copy(), feats.descriptors, feats.response, feats.size)
+            feats = Features(feats.xy.copy(), feats.descriptors, feats.response)
             feats.xy[q] = raw
         return Observation(feats, feats_u, q, t, feats_u[q], raw, m.n_candidates,
                            m.n_after_ratio, pyr, float(m.distance.max()) if len(m) else np.inf)
-
-    def _refine(self, grey: np.ndarray, kf_raw: np.ndarray, raw: np.ndarray, feats: Features,
-                q: np.ndarray, t: np.ndarray):
-        """Keyframe patches at ``kf_raw`` aligned in ``grey`` from the matched keypoints
-        ``raw``: translation-only LK, or (``refine_scale``) translation and scale from the
-        keypoints' size ratio (patches that grew over a longer step still align)."""
-        cfg = self.cfg
-        tr = self.refiner.track(self._kf_pyr, grey, kf_raw, init=raw)
-        if not (cfg.refine_scale and feats.size is not None and self._kf_size is not None):
-            return tr
-        # where LK failed (mostly patches that grew or shrank): with the scale
-        redo = np.flatnonzero(~tr.ok | (np.linalg.norm(tr.xy - raw, axis=1) >= 2.5))
-        if len(redo) == 0:
-            return tr
-        if self._kf_float is None:
-            self._kf_float = self._kf_pyr.astype(np.float32)
-        s0 = np.clip(feats.size[q[redo]] / np.maximum(self._kf_size[t[redo]], 1e-6), 0.5, 2.0)
-        sc = align_scaled(self._kf_float, grey.astype(np.float32), kf_raw[redo], raw[redo], s0,
-                          cfg.refine_window, min_zncc=cfg.refine_min_zncc)
-        xy, ok = tr.xy.copy(), tr.ok.copy()
-        xy[redo], ok[redo] = sc.xy, sc.ok
-        return TrackResult(xy, ok)
-
-    def on_keyframe(self, kf: Keyframe, ob: Observation) -> None:
-        super().on_keyframe(kf, ob)
-        self._kf_size = None if ob.feats is None else ob.feats.size
-        self._kf_float = None
 
     def keyframe_features(self, ob: Observation, sel: np.ndarray,
                           image: np.ndarray) -> KeyframeFeatures:

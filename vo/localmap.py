@@ -31,16 +31,13 @@ def window_ids(kfs: dict[int, Keyframe], map_start: int, n: int) -> list[int]:
 def attach_points(points: MapPoints, prev: Keyframe, T: np.ndarray, pids: np.ndarray,
                   cur_idx: np.ndarray, kf_i: np.ndarray, p_cur: np.ndarray,
                   desc: np.ndarray | None, K: np.ndarray, cfg: VOConfig, stats: VOStats,
-                  new_points: bool, older: list[Keyframe] | None = None) -> None:
+                  new_points: bool) -> None:
     """Map points for a new keyframe (pose ``T``) from its correspondences to ``prev``.
 
     ``pids`` (the new keyframe's, modified in place) gets ``prev``'s points of the kept
     correspondences (``kf_i`` in ``prev``, ``cur_idx`` in the new keyframe, ``p_cur`` their
     undistorted pixels); points found by projection are linked to ``prev`` if they reproject
-    onto its feature; with ``new_points`` the rest are triangulated and added to ``points``:
-    first along their tracks through ``older`` (the keyframes before ``prev``, newest first,
-    each reached by the one before through its ``link``), between the oldest keyframe of the
-    track and the new one, then between ``prev`` and the new keyframe.
+    onto its feature; with ``new_points`` the rest are triangulated and added to ``points``.
     """
     old = prev.pids[kf_i]
     has = points.valid(old)
@@ -59,9 +56,6 @@ def attach_points(points: MapPoints, prev: Keyframe, T: np.ndarray, pids: np.nda
         prev.pids[kf_i[linked]] = pids[cur_idx[linked]]
         has |= linked
         stats.fused_points += int(linked.sum())
-    if new_points and older and (~has).any():
-        has |= _triangulate_tracks(points, [prev, *older], T, pids, cur_idx, kf_i, p_cur,
-                                   desc, K, cfg, ~has)
     if new_points and (~has).any():
         X, ok = triangulate(prev.T_cw, T, prev.xy[kf_i[~has]], p_cur[~has], K,
                             cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
@@ -70,56 +64,6 @@ def attach_points(points: MapPoints, prev: Keyframe, T: np.ndarray, pids: np.nda
             ids = points.add(X[ok], None if desc is None else desc[cur_idx[j]])
             pids[cur_idx[j]] = ids
             prev.pids[kf_i[j]] = ids
-
-
-def _triangulate_tracks(points: MapPoints, chain: list[Keyframe], T: np.ndarray,
-                        pids: np.ndarray, cur_idx: np.ndarray, kf_i: np.ndarray,
-                        p_cur: np.ndarray, desc: np.ndarray | None, K: np.ndarray,
-                        cfg: VOConfig, want: np.ndarray) -> np.ndarray:
-    """Points for the correspondences ``want`` whose feature in ``chain[0]`` (the previous
-    keyframe) continues through ``link`` into older keyframes without a map point: each is
-    triangulated between the new keyframe (pose ``T``) and the oldest keyframe of its track,
-    kept if it reprojects within ``tri_max_reproj_px`` in front of every keyframe between, and
-    observed by all of them. Returns the mask of correspondences that got a point."""
-    done = np.zeros(len(kf_i), dtype=bool)
-    cand = np.flatnonzero(want)
-    idx = np.full((len(cand), len(chain)), -1, dtype=np.int64)
-    idx[:, 0] = kf_i[cand]
-    depth = 0
-    for d in range(1, len(chain)):
-        link = chain[d - 1].link
-        if link is None or chain[d - 1].link_kf != chain[d].id:
-            break
-        j = idx[:, d - 1]
-        ok = (j >= 0) & (j < len(link))
-        nxt = np.full(len(cand), -1, dtype=np.int64)
-        nxt[ok] = link[j[ok]]
-        m = nxt >= 0
-        m[m] = chain[d].pids[nxt[m]] < 0              # a track without a point that far back
-        idx[:, d] = np.where(m, nxt, -1)
-        if not m.any():
-            break
-        depth = d
-    for d in range(depth, 0, -1):                    # longest baseline first
-        use = np.flatnonzero((idx[:, d] >= 0) & ~done[cand])
-        if len(use) == 0:
-            continue
-        old = chain[d]
-        X, ok = triangulate(old.T_cw, T, old.xy[idx[use, d]], p_cur[cand[use]], K,
-                            cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
-        for lvl in range(d):                          # the keyframes between see it too
-            e, z = reprojection_errors(chain[lvl].T_cw, X, chain[lvl].xy[idx[use, lvl]], K)
-            ok &= (e < cfg.tri_max_reproj_px) & (z > 0)
-        if not ok.any():
-            continue
-        use = use[ok]
-        c = cand[use]
-        ids = points.add(X[ok], None if desc is None else desc[cur_idx[c]])
-        pids[cur_idx[c]] = ids
-        for lvl in range(d + 1):
-            chain[lvl].pids[idx[use, lvl]] = ids
-        done[c] = True
-    return done
 
 
 class LocalBA:

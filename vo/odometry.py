@@ -438,17 +438,13 @@ class MonocularVO:
         pids = np.full(len(xy), -1, dtype=np.int64)
         if len(ob.extra_cur):
             pids[ob.extra_cur] = ob.extra_pid
-        link = None
         if prev is not None and len(sel):
-            link = np.full(len(xy), -1, dtype=np.int64)
-            link[cur_idx] = ob.kf_i[sel]
             attach_points(self.map, prev, T, pids, cur_idx, ob.kf_i[sel], ob.p_cur[sel], desc,
-                          self.K, cfg, self.stats, self.initialised, self._older(prev))
+                          self.K, cfg, self.stats, self.initialised)
         if desc is not None and self.map.desc is not None:
             m = pids >= 0
             self.map.desc[pids[m]] = desc[m]             # latest appearance of each point
-        kf = Keyframe(len(self.kfs), frame, T.copy(), xy, f.raw, desc, pids, link,
-                      -1 if link is None else prev.id)
+        kf = Keyframe(len(self.kfs), frame, T.copy(), xy, f.raw, desc, pids)
         if prev is None:
             self._map_start = kf.id     # a new map: older keyframes share no points with it
         self.kfs[kf.id] = kf
@@ -460,15 +456,6 @@ class MonocularVO:
                 hook(self, kf)
         self.frontend.finish_keyframe(kf, image, f)
         return kf
-
-    def _older(self, kf: Keyframe) -> list[Keyframe]:
-        """Up to ``tri_track_keyframes`` keyframes before ``kf`` along its links (newest
-        first)."""
-        out: list[Keyframe] = []
-        while len(out) < self.cfg.tri_track_keyframes and kf.link_kf in self.kfs:
-            kf = self.kfs[kf.link_kf]
-            out.append(kf)
-        return out
 
 
 def _local_ba(vo: MonocularVO, kf: Keyframe) -> None:

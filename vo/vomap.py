@@ -20,11 +20,6 @@ class Keyframe:
     raw_xy: np.ndarray           # N×2 raw pixels (KLT tracks live in the raw image)
     desc: np.ndarray | None      # N×D descriptors (None in KLT mode)
     pids: np.ndarray             # N map-point ids, -1 where none
-    # per feature: index of the same feature in keyframe ``link_kf`` (the one this keyframe
-    # was matched to), -1 where none; tracks without a map point are followed back through
-    # these links to triangulate them over a longer baseline (vo.localmap.attach_points)
-    link: np.ndarray | None = None
-    link_kf: int = -1
 
     @property
     def n_points(self) -> int:
