@@ -7,8 +7,8 @@ after each stage and wall / CPU ms per frame of each stage.
 
 Recordings: kitti06 (real images) and the two-lap centre-camera renders of
 bench/vo_restart_bench.py (indices into its RECORDINGS; rendered once into the kartvo cache).
-The VO settings are the ones ``--offline`` itself uses (``mapping.odometry_ext.offline_vo_config``
-over the VOConfig defaults), the stages the same functions the extension calls.
+The VO runs with the VOConfig defaults (what `kartvo odometry --offline` uses: SIFT+BF) plus
+``--set vo.KEY=VALUE``; the stages are the functions the extension calls.
 
 CPU time is this process's (all its threads), wall time the elapsed time: on the shared 2-core
 machine wall time depends on the other jobs, so ``uptime`` is printed beside every run. Target:
@@ -41,7 +41,6 @@ def run_one(path: Path, vo_over: dict, map_over: dict) -> dict:
     from mapping.closure import close_loops
     from mapping.config import MapConfig
     from mapping.loops import find_loops, score_loops
-    from mapping.odometry_ext import offline_vo_config
     from mapping.offline import global_bundle_adjustment
     from vo.config import VOConfig
     from vo.odometry import run_vo
@@ -51,7 +50,7 @@ def run_one(path: Path, vo_over: dict, map_over: dict) -> dict:
 
     kw = {"cam": "centre"} if (path / "recording.json").exists() else {}
     src = open_source(path, **kw)
-    vcfg = replace(offline_vo_config(VOConfig()), **vo_over)
+    vcfg = replace(VOConfig(), **vo_over)
     mcfg = replace(MapConfig(), **map_over)
     n = len(src)
     load0 = load()

@@ -53,7 +53,7 @@ class LoopClosureExtension:
     def configure(self, args: argparse.Namespace, cfg):
         if cfg.matcher == "klt":
             raise MapError("loop closure needs descriptors: use --matcher bf or flann, not klt")
-        return offline_vo_config(cfg) if args.offline else cfg
+        return cfg
 
     def apply(self, run):
         from mapping.closure import close_loops
@@ -111,11 +111,6 @@ class LoopClosureExtension:
             artifacts["loop plot"] = str(plot_closure(args.loop_plot, gt, run.trajectory, tr,
                                                       closed.loop_pairs))
         return replace_trajectory(run, tr, *lines, **artifacts)
-
-
-def offline_vo_config(cfg):
-    """The VO settings ``--offline`` runs with (``cfg`` from the user's options and files)."""
-    return cfg
 
 
 def _map_config(args: argparse.Namespace):
