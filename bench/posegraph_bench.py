@@ -8,31 +8,30 @@ revisits within 2 m, 10 % wrong loops) over a multi-lap drive (laps of 500 poses
 an 80 m x 50 m ellipse, the lateral line varying by up to 0.5 m from lap to lap) and over KITTI 00.
 
     .venv/bin/python bench/posegraph_bench.py [--sizes 1000 5000 20000] [--no-isam2]
-    .venv/bin/python bench/posegraph_bench.py --offline [--recordings utrack:1 circuit:1 ...]
+        [--no-kitti] [--repeat 3]
 
-``--offline``: the whole `kartvo odometry --offline` pipeline (SIFT+BF VO, loop search, Sim(3)
-pose graph, global bundle adjustment) on rendered two-lap recordings (rendered once into the
-cache) and on kitti06 frames 0-50: ATE (Sim(3)) of the VO, after loop closure and after the BA,
-recall of the ground-truth revisits at keyframes, false loops, and wall / CPU ms per frame of
-each stage.
+The `kartvo odometry --offline` pipeline (VO, loops, pose graph, global BA) is measured by
+bench/offline_bench.py.
 
-Prints wall and CPU seconds (the machine may be shared: CPU time is this process's), the
-iterations and the ATE before/after. Target (issue 11): <= 1 s for 5 000 poses.
+Prints wall and CPU seconds (the machine may be shared: CPU time is this process's; median and
+range over --repeat solves, optimise() and the bare LM alternating in one run), the iterations
+and the ATE before/after. Target (issue 11): <= 1 s for 5 000 poses.
 
-Measured 2026-12-18 on the shared 2-core machine (load 15-37, so wall times are 5-20x the CPU
-times; CPU seconds, optimise() / GTSAM's bare LM on the same factor graph): laps 1000 (101+10
-loops) 0.40 / 0.09 (0.19 after the residuals were vectorised); laps 5000 (901+90) 2.68 / 1.18;
-laps 20000 (3901+390) 31.0 / 24.9; KITTI 00 4541 (149+15) 0.82 / 0.41. Every wrong loop
-down-weighted; true loops down-weighted: 0, 1, 21 of 3901, 0. ISAM2 fed vertex by vertex, 1000
-poses: 4.35 s CPU (1224 updates).
+Measured 2026-12-18 (after the speed work), load ~9 on the shared 2-core machine (wall ~2x CPU),
+CPU seconds over 5 solves, optimise() / GTSAM's bare LM (COLAMD, its default lambda schedule)
+on the same factor graph: laps 1000 (101+10 loops) 0.10 (0.10-0.20) / 0.07 (0.07-0.08); laps
+5000 (901+90) 0.91 (0.87-0.96) / 0.87 (0.85-0.97), ratio 1.00 (0.99-1.07), 10 iterations over
+both passes against the bare LM's 9 for one; KITTI 00 4541 (149+15) 0.55 (0.53-0.60) / 0.41
+(0.37-0.43). Every wrong loop down-weighted; true loops down-weighted 0, 1, 0. Where the 5 000
+pose figure came from (1.31-1.40 s quiet before): Gauss-Newton steps with an LM fallback (no
+damped system: GN 0.74 vs LM 0.90 s for the same 9 iterations), METIS ordering (elimination
+0.065 vs 0.078 s), the rejection pass's first solve stopping once the set of gated loops settles
+(7 instead of 9 iterations; the second solve converges anyway), residuals from the factors'
+own errors, building without per-edge conversions, poses read by extractPose3.
 
---offline, full two-lap renders (SIFT+BF, CPU ms/frame VO + loops + BA = total): UTrack s1
-125/125 revisits, 0 false, Sim(3) ATE 0.386 -> 0.0905 -> 0.0561 m (0.028 % of the path),
-88+17+8 = 113; circuit s1 213/213, 0.609 -> 0.109 -> 0.0708 (0.023 %), 139; UTrack s2 85/85,
-0.469 -> 0.039 -> 0.032 (0.016 %), 110; circuit s2 217/218, 1.379 -> 0.169 -> 0.0944 (0.030 %),
-122; circuit s3 207/207, 0.757 -> 0.232 -> 0.0468 (0.015 %), 110; UTrack s3 cw 125/126,
-0.673 -> 0.0395 -> 0.0397 (0.020 %), 124; UTrack s4 cw 128/128, 0.512 -> 0.065 -> 0.0366
-(0.018 %), 117; no false loop anywhere. kitti06 0-50: 0.0249 -> 0.0232 m, 101 ms/frame CPU.
+Before (same day, load 15-37): laps 1000 0.40 / 0.09; laps 5000 2.68 / 1.18; laps 20000
+(3901+390) 31.0 / 24.9 (not rerun after the change); KITTI 00 0.82 / 0.41. ISAM2 fed vertex by
+vertex, 1000 poses: 4.35 s CPU (1224 updates).
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ ATE (SE(3)-aligned) 18.8 / 25.4 / 33.3 / 37.4 / 33.4 m -> 2.50 / 2.75 / 3.35 / 2
 i.e. 86.7 / 89.2 / 89.9 / 92.9 / 91.0 % lower, the same with 10 % and with 50 % wrong loops; every
 wrong loop down-weighted (weight < 0.5) and rejected, no true loop down-weighted (lowest true-loop
 weight 0.72). One Cauchy pass without the rejection: 2.5-3.8 m (seed 1 with 50 % wrong: 3.75 m,
-80 %). Huber, one pass: 175-192 m on all ten graphs. CPU per Cauchy solve 0.9-1.0 s on the shared
-2-core machine (load ~9).
+80 %). Huber, one pass: 175-192 m on all ten graphs. CPU per Cauchy solve 0.56-0.62 s on the
+shared 2-core machine (load ~6; 0.9-1.0 s at load ~9 before the solver work of bench/
+posegraph_bench.py), same figures to 1e-4 m.
 """
 
 from __future__ import annotations
