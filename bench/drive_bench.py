@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -43,23 +44,28 @@ def latency(args: argparse.Namespace) -> dict:
     rig = LiveRig("utrack", args.seed, "default", width=args.width, height=args.height,
                   fps=args.fps)
     cfg = load_config("kart", width=args.width, height=args.height)
-    pipe = LanePipeline(cfg, rig.camera("centre"))
+    pipe = LanePipeline(cfg, rig.camera("centre"), parallel=not args.sequential,
+                        alternate_sides=not args.both_sides)
     bare: list[float] = []
     bare_cpu: list[float] = []
+    bare_pcpu: list[float] = []
 
     def timed(c, left, right):
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
         d = pipe.decide(c, left, right)
         bare.append((time.perf_counter() - t0) * 1e3)
         bare_cpu.append((time.thread_time() - c0) * 1e3)
+        bare_pcpu.append((time.process_time() - p0) * 1e3)
         return d
 
     secs = args.minutes * 60.0
     opts = SimOptions(laps=1e6, max_time_s=secs, width=args.width, height=args.height,
                       fps=args.fps, seed=args.seed)
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     res = run_closed_loop(opts, rig=rig, perception=timed, show_progress=True)
     wall = time.perf_counter() - t0
+    pipe.close()
     r = res.report
     comp = res.series["compute_ms"][res.series["state"] == "engaged"]
     b = np.asarray(bare[-len(comp):]) if len(comp) else np.asarray(bare)
@@ -68,13 +74,20 @@ def latency(args: argparse.Namespace) -> dict:
            "dropped_ticks": r["dropped_ticks"], "period_ms": round(1e3 / args.fps, 2),
            "pipeline_cpu_ms_p50": round(percentile(bare_cpu, 50), 3),
            "pipeline_cpu_ms_p99": round(percentile(bare_cpu, 99), 3),
+           "pipeline_cpu_all_threads_ms_p50": round(percentile(bare_pcpu, 50), 3),
+           "pipeline_cpu_all_threads_ms_p99": round(percentile(bare_pcpu, 99), 3),
+           "ticks_cpu_all_threads_over_period": int(np.sum(np.asarray(bare_pcpu)
+                                                          > 1e3 / args.fps)),
            "pipeline_ms_p50": round(percentile(b, 50), 3),
            "pipeline_ms_p99": round(percentile(b, 99), 3),
            "overhead_ms_p50": round(percentile(comp - b[:len(comp)], 50), 3),
            "tick_over_pipeline_p50": round(percentile(comp, 50) / percentile(b, 50), 3),
            "laps": r["laps_completed"], "mae_deviation_cm": r["mae_deviation_cm"],
            "off_track_events": r["off_track_events"], "wall_s": round(wall, 1),
-           "realtime_factor": round(r["sim_time_s"] / wall, 3), "final_state": r["final_state"]}
+           "realtime_factor": round(r["sim_time_s"] / wall, 3), "final_state": r["final_state"],
+           "side_reads": "sequential" if args.sequential else "worker thread",
+           "side_cameras": "both every tick" if args.both_sides else "alternating when healthy",
+           "load_1min_start_end": f"{load0:.2f} / {os.getloadavg()[0]:.2f}"}
     print("\n| metric | value |\n|---|---|")
     for k, v in out.items():
         print(f"| {k} | {v} |")
@@ -161,6 +174,10 @@ def main() -> int:
     p.add_argument("--width", type=int, default=848)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--sequential", action="store_true",
+                   help="latency: read the side cameras after the centre (no worker thread)")
+    p.add_argument("--both-sides", action="store_true",
+                   help="latency: read both side cameras every tick (no alternation)")
     p.add_argument("--json", default=None, help="write the results here")
     args = p.parse_args()
     out = latency(args) if args.mode == "latency" else randomized(args)
