@@ -18,14 +18,14 @@ frame on 2 cores.
 Measured 2026-12-18, SIFT+BF (the defaults), 3 runs each (ATE identical in every run: the
 pipeline is deterministic; CPU ms/frame median (range), wall at load 6-9 on the 2 cores):
 
-| recording | revisits found, false | Sim(3) ATE VO -> loops -> offline | CPU VO+loops+BA = total | wall |
+| recording | revisits, false | Sim(3) ATE m: VO, loops, offline | CPU VO+loops+BA=total | wall |
 |---|---|---|---|---|
-| kitti06 0-50 | no loops in 51 frames | 0.0249 -> 0.0249 -> 0.0232 m (0.039 %) | 81+0+7 = 90 (86-97) | 162-191 |
-| circuit ccw edge s21 | 208/208, 0 | 0.810 -> 0.231 -> 0.0977 m (0.031 %) | 90+7+6 = 103 (91-114) | 99-228 |
-| circuit cw zigzag s22 | 159/160, 0 | 0.417 -> 0.082 -> 0.0391 m (0.012 %) | 87+5+5 = 96 (88-105) | 94-161 |
-| utrack ccw zigzag s23 | 124/124, 0 | 0.369 -> 0.070 -> 0.0245 m (0.012 %) | 83+5+7 = 95 (92-101) | 137-153 |
-| utrack cw centred s24 | 105/105, 0 | 0.242 -> 0.053 -> 0.0346 m (0.017 %) | 86+5+7 = 98 (97-104) | 143-158 |
-| utrack cw edge s26 | 93/93, 0 | 0.249 -> 0.037 -> 0.0293 m (0.014 %) | 87+4+6 = 97 (91-98) | 137-146 |
+| kitti06 0-50 | (51 frames) | 0.0249, 0.0249, 0.0232 (0.039 %) | 81+0+7=90 (86-97) | 162-191
+| circuit ccw edge s21 | 208/208, 0 | 0.810, 0.231, 0.0977 (0.031 %) | 90+7+6=103 (91-114) | 99-228
+| circuit cw zigzag s22 | 159/160, 0 | 0.417, 0.082, 0.0391 (0.012 %) | 87+5+5=96 (88-105) | 94-161
+| utrack ccw zigzag s23 | 124/124, 0 | 0.369, 0.070, 0.0245 (0.012 %) | 83+5+7=95 (92-101) | 137-153
+| utrack cw centred s24 | 105/105, 0 | 0.242, 0.053, 0.0346 (0.017 %) | 86+5+7=98 (97-104) | 143-158
+| utrack cw edge s26 | 93/93, 0 | 0.249, 0.037, 0.0293 (0.014 %) | 87+4+6=97 (91-98) | 137-146
 
 ATE: met everywhere (kitti06 0.0232 <= 0.024 m; renders 0.012-0.031 % <= 0.1 %). Speed: NOT
 met; the VO (SIFT extraction ~70 ms CPU per frame in the read-ahead workers, tracking ~25) is
