@@ -39,9 +39,12 @@ class MapConfig:
     # Levenberg-Marquardt stop rules: GTSAM's defaults (relative error 1e-5, 100 iterations).
     lm_max_iterations: int = 100
     lm_relative_error_tol: float = 1e-5
-    # Elimination ordering (COLAMD | METIS): METIS eliminates the laps-5000 bench graph in
-    # 0.065 s against COLAMD's 0.078 s (5 repeats, load ~7); its 17 ms ordering is computed once.
-    lm_ordering: str = "METIS"
+    # Elimination ordering: COLAMD | METIS | auto. auto = METIS (nested dissection) when the loop
+    # edges number at least a tenth of the vertices (many loops tying far parts of the chain: less
+    # fill), COLAMD otherwise (chain-like graphs). Measured, 5 solves each, CPU s: KITTI 00 graph
+    # (4541 poses, 164 loops = 3.6 %) COLAMD 0.58 vs METIS 0.72; laps-5000 bench graph (991 loops =
+    # 20 %) METIS 1.20 vs COLAMD 1.31 (elimination alone 0.065 vs 0.078 s). A two-graph rule.
+    lm_ordering: str = "auto"
     # Gauss-Newton steps while they lower the error, LM only from the first one that does not
     # (mapping.posegraph._lm). Laps-5000 bench graph: same error to 7 digits, 0.78-0.81 s
     # instead of LM's 0.92-1.20 s CPU in one run at load ~5.
@@ -122,8 +125,8 @@ class MapConfig:
                 raise MapError(f"{name} must be > 0, got {v!r}")
         if self.ba_ordering not in ("COLAMD", "METIS"):
             raise MapError(f"ba_ordering must be COLAMD|METIS, got {self.ba_ordering!r}")
-        if self.lm_ordering not in ("COLAMD", "METIS"):
-            raise MapError(f"lm_ordering must be COLAMD|METIS, got {self.lm_ordering!r}")
+        if self.lm_ordering not in ("COLAMD", "METIS", "auto"):
+            raise MapError(f"lm_ordering must be COLAMD|METIS|auto, got {self.lm_ordering!r}")
         if not 0 <= self.reject_settle_tol < 1:
             raise MapError(f"reject_settle_tol must be in [0, 1), got {self.reject_settle_tol!r}")
         if self.robust_k is not None and not self.robust_k > 0:

@@ -485,6 +485,10 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
         raise MapError(f"unknown optimiser {method!r} (lm, gnc, isam2)")
     k = cfg.cauchy_k(_sim3_dim(g.sim3))
     loops = g.loop_index
+    if cfg.lm_ordering == "auto":
+        from dataclasses import replace
+
+        cfg = replace(cfg, lm_ordering="METIS" if len(loops) >= 0.1 * len(g.ids) else "COLAMD")
     whiten = _whiteners(g, loops)
     t0 = time.perf_counter()
     c0 = time.process_time()
