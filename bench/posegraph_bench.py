@@ -17,17 +17,20 @@ Prints wall and CPU seconds (the machine may be shared: CPU time is this process
 range over --repeat solves, optimise() and the bare LM alternating in one run), the iterations
 and the ATE before/after. Target (issue 11): <= 1 s for 5 000 poses.
 
-Measured 2026-12-18 (after the speed work), load ~9 on the shared 2-core machine (wall ~2x CPU),
-CPU seconds over 5 solves, optimise() / GTSAM's bare LM (COLAMD, its default lambda schedule)
-on the same factor graph: laps 1000 (101+10 loops) 0.10 (0.10-0.20) / 0.07 (0.07-0.08); laps
-5000 (901+90) 0.91 (0.87-0.96) / 0.87 (0.85-0.97), ratio 1.00 (0.99-1.07), 10 iterations over
-both passes against the bare LM's 9 for one; KITTI 00 4541 (149+15) 0.55 (0.53-0.60) / 0.41
-(0.37-0.43). Every wrong loop down-weighted; true loops down-weighted 0, 1, 0. Where the 5 000
-pose figure came from (1.31-1.40 s quiet before): Gauss-Newton steps with an LM fallback (no
-damped system: GN 0.74 vs LM 0.90 s for the same 9 iterations), METIS ordering (elimination
-0.065 vs 0.078 s), the rejection pass's first solve stopping once the set of gated loops settles
-(7 instead of 9 iterations; the second solve converges anyway), residuals from the factors'
-own errors, building without per-edge conversions, poses read by extractPose3.
+Measured 2026-12-18 (after the speed work), CPU seconds, median (range) of 5 solves,
+optimise() / GTSAM's bare LM (COLAMD, its default lambda schedule) on the same factor graph,
+alternating in one run. Load 3.6 (wall ~= CPU): laps 1000 (101+10 loops) 0.13 (0.11-0.23) /
+0.08; laps 5000 (901+90) 0.97 (0.91-1.15) / 0.93 (0.90-0.96), ratio 1.05 (1.01-1.20), 10
+iterations over both passes against the bare LM's 9 for one: at the 1 s target, not below it
+with margin; KITTI 00 4541 (149+15) 0.49 (0.47-0.56) / 0.45, ratio 1.10. Load 9: laps 5000
+0.91 (0.87-0.96) / 0.87. laps 20000 (3901+390), one solve, load ~6: 23.8 / 25.7 (13 vs 10
+iterations). Every wrong loop down-weighted; true loops down-weighted 0, 1, 21, 0. Where the
+5 000-pose figure came from (1.31-1.40 s quiet before): Gauss-Newton steps with an LM fallback
+(no damped system: GN 0.74 vs LM 0.90 s for the same 9 iterations), METIS ordering on this
+loop-dense graph (MapConfig.lm_ordering "auto"; elimination 0.065 vs 0.078 s), the rejection
+pass's first solve stopping once the set of gated loops settles (7 instead of 9 iterations;
+the second solve converges anyway), residuals from the factors' own errors, building without
+per-edge conversions, poses read by extractPose3.
 
 Before (same day, load 15-37): laps 1000 0.40 / 0.09; laps 5000 2.68 / 1.18; laps 20000
 (3901+390) 31.0 / 24.9 (not rerun after the change); KITTI 00 0.82 / 0.41. ISAM2 fed vertex by
