@@ -590,10 +590,10 @@ def _lm(graph, initial, cfg: MapConfig, max_iterations: int | None = None, stop=
                 break
             if gtsam.checkConvergence(q, err, new) or (stop is not None
                                                        and stop(opt.values(), err, new)):
-                return opt.values(), done
+                return gtsam.Values(opt.values()), done
             err = new
         else:
-            return opt.values(), done
+            return gtsam.Values(opt.values()), done
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _lm_params(cfg, budget - done))
     err = opt.error()
     params = _lm_params(cfg)
@@ -604,7 +604,8 @@ def _lm(graph, initial, cfg: MapConfig, max_iterations: int | None = None, stop=
                                                         and stop(opt.values(), err, new)):
             break
         err = new
-    return opt.values(), done + int(opt.iterations())
+    # a copy: values() refers into the optimiser's state, which dies with it
+    return gtsam.Values(opt.values()), done + int(opt.iterations())
 
 
 class _GateSettled:
