@@ -154,10 +154,12 @@ def test_irregular_frame_steps_keep_one_scale(kitti_frames):
     ratio = np.median(e_drop) / np.median(e_all)
     # Measured (busy 2-core machine, opencv 5.1): all frames 0.0249 0.0223 0.0218 m (median
     # 0.0223); drops median 0.0301 m (30 runs, 0.020-0.050): ratio 1.35. Spread of the ratio:
-    # bootstrap over the patterns 0.093 (notes/helpers/vo_spreads.md has the other sources).
-    # The issue's target, 1.25x, is NOT met yet (issue 9 stays open): this asserts what the
-    # code reaches, with twice the spread as margin (1.35 + 2 x 0.093 = 1.54).
-    assert ratio <= 1.55, f"drops {np.median(e_drop):.4f} m vs all {np.median(e_all):.4f} m"
+    # ten other patterns (seeds 10-19, same starts) give 1.51 (median 0.0338 m); resampling
+    # ten-pattern sets from the twenty gives a std of 0.138 (was 0.093 from seeds 0-9 alone;
+    # notes/helpers/vo_spreads.md). The issue's target, 1.25x, is NOT met yet (issue 9 stays
+    # open): this asserts what the code reaches, with twice the spread as margin
+    # (1.35 + 2 x 0.138 = 1.63).
+    assert ratio <= 1.63, f"drops {np.median(e_drop):.4f} m vs all {np.median(e_all):.4f} m"
     assert max(e_drop) <= 0.08
 
 
