@@ -16,6 +16,29 @@ Two parts, both on the simulated kart with the production controller on a virtua
 
     .venv/bin/python bench/drive_bench.py latency --minutes 10
     .venv/bin/python bench/drive_bench.py random --runs 50 --seconds 6 --blind-at 0.3
+
+Measured 2026-12-18 (2 cores shared with other sessions; the load beside each figure). Target
+p99 <= 20 ms and 0 dropped ticks: NOT met.
+
+* ``latency --minutes 10`` (18 001 ticks, load 6-8 throughout): latency p50 27.3 ms, p99 81.4
+  ms, 5 581 ticks over 33 ms; pipeline CPU (main thread) p50 13.4 / p99 35.3 ms, all its threads
+  p50 18.1 / p99 44.9 ms, 800 ticks (4.4 %) whose CPU alone exceeds the period; 12 laps, MAE
+  0.905 cm, 0 off-track events; controller overhead 0.55 ms.
+* ``latency --minutes 0.5`` (901 ticks), before/after this session's ridge fit and side-camera
+  changes, run back to back: before (ridge 543b648^, sequential side reads) p50 29.2 / 30.2 ms,
+  p99 94.4 / 87.9 ms, dropped 317 / 341 (load 3.9-5.7 / 6.5-6.6; CPU p50 24.3 / 21.8 ms, p99
+  69.5 / 54.0 ms); after, side reads in the worker thread: p50 15.8 / 18.6, p99 35.3 / 55.4,
+  dropped 16 / 78 (load 3.0-3.1 / 5.9-6.4); after, ``--sequential``: p50 20.2 / 14.8, p99 50.5 /
+  32.6, dropped 55 / 9 (load 3.0-3.9 / 6.3-6.7). The worker thread gives no gain beyond the
+  run-to-run spread on this shared machine; the ridge fit (about 1.6x less CPU per fit, and
+  walks that turned back on flat edges stopped) and the side-camera alternation do.
+* Where the time goes now (thread CPU, mean per tick over 601 captured ticks, load 8): centre
+  marking fits 7.6 ms (2.6 fits per tick; the p99 ticks run 8-12 fits of ~2.3 ms each: up to
+  ``max_fits`` failing candidate lines per side in lanefollow.boundaries), centre
+  pre-processing 2.7 ms and Hough 2.1 ms (lanefollow.preprocess / lines), side cameras 2.7 ms.
+* ``random --runs 10 --seconds 6 --blind-at 0.3`` before / after: 0 / 0 off-track events, max
+  deviation 35.9 / 35.9 cm, late MAE median 1.085 / 0.935 cm, off-track acted while blind in 2 /
+  2 runs, 0 halted (load ~9).
 """
 
 from __future__ import annotations

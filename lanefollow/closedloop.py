@@ -234,7 +234,8 @@ def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
         return read
 
     grabbers = {n: Grabber(n, source(n), clock) for n in rig.names}
-    pipe = perception or LanePipeline(lcfg, rig.camera("centre")).decide
+    own = None if perception is not None else LanePipeline(lcfg, rig.camera("centre"))
+    pipe = perception or own.decide  # type: ignore[union-attr]
 
     def decide(c: Any, left: Any, right: Any) -> Any:
         if any(f.kind == "perception" and f.active(t_now[0]) for f in faults):
@@ -358,6 +359,8 @@ def run_closed_loop(opts: SimOptions, drive_cfg: DriveConfig | None = None,
             bar.close()
         for lk in (link, monitor, remote, ecu.link):
             lk.close()
+        if own is not None:
+            own.close()  # its side-camera worker thread
     wall = time.perf_counter() - w0
     return _result(opts, dcfg, lcfg, ctl, truth_rows, ecu_rows, bus_log, ecu.events, off_events,
                    laps_done, lap_time, wall, link)
