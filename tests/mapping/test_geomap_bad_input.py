@@ -84,18 +84,23 @@ def test_some_garbled_rows_skipped_and_named(rec: Path, tmp_path: Path, capsys, 
     assert list(load_map(out).frame) == [0, 1, 3, 4, 5, 6, 7, 8, 9, 10, 11]
 
 
-def test_query_image_of_another_size(built: Path, tmp_path: Path, capsys) -> None:  # noqa: F811
+def _folder_424x240(folder: Path, n: int) -> Path:
+    """``n`` random 424x240 images with their intrinsics (another camera than the map's)."""
     import cv2
     import numpy as np
 
-    folder = tmp_path / "small"
-    folder.mkdir()
-    for i in range(2):
-        cv2.imwrite(str(folder / f"{i:06d}.png"),
-                    np.random.default_rng(i).integers(0, 255, (240, 424), np.uint8))
     from vo.camera import PinholeCamera, save_json
 
+    folder.mkdir()
+    for i in range(n):
+        cv2.imwrite(str(folder / f"{i:06d}.png"),
+                    np.random.default_rng(i).integers(0, 255, (240, 424), np.uint8))
     save_json(PinholeCamera(280.0, 280.0, 211.5, 119.5, 424, 240), folder / "intrinsics.json")
+    return folder
+
+
+def test_query_image_of_another_size(built: Path, tmp_path: Path, capsys) -> None:  # noqa: F811
+    folder = _folder_424x240(tmp_path / "small", 2)
     assert kartvo(["map", "query", str(built), str(folder), "-o", str(tmp_path / "q.csv")]) == 2
     _one_line_error(capsys, "424x240")        # the map's images are 100x80
     assert not (tmp_path / "q.csv").exists()
@@ -104,19 +109,9 @@ def test_query_image_of_another_size(built: Path, tmp_path: Path, capsys) -> Non
 def test_odometry_map_of_another_camera_fails_before_the_vo(built: Path, tmp_path: Path,
                                                              capsys, monkeypatch) -> None:  # noqa: F811
     """`odometry --map` with images of another size: one line before the VO runs, not after."""
-    import cv2
-    import numpy as np
-
     import vo.odometry
 
-    folder = tmp_path / "other"
-    folder.mkdir()
-    for i in range(3):
-        cv2.imwrite(str(folder / f"{i:06d}.png"),
-                    np.random.default_rng(i).integers(0, 255, (240, 424), np.uint8))
-    from vo.camera import PinholeCamera, save_json
-
-    save_json(PinholeCamera(280.0, 280.0, 211.5, 119.5, 424, 240), folder / "intrinsics.json")
+    folder = _folder_424x240(tmp_path / "other", 3)
 
     def no_vo(*a, **k):
         raise AssertionError("the VO ran before the map's image size was checked")
