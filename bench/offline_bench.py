@@ -60,11 +60,11 @@ def load() -> str:
     return "load {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
 
 
-def run_one(path: Path, vo_over: dict, map_over: dict) -> dict:
+def run_one(path: Path, vo_over: dict, map_over: dict, online_vo: bool = False) -> dict:
     from mapping.closure import close_loops
     from mapping.config import MapConfig
     from mapping.loops import find_loops, score_loops
-    from mapping.offline import global_bundle_adjustment
+    from mapping.offline import global_bundle_adjustment, offline_vo_config
     from vo.config import VOConfig
     from vo.odometry import run_vo
     from vo.odometry_report import score
@@ -75,6 +75,8 @@ def run_one(path: Path, vo_over: dict, map_over: dict) -> dict:
     src = open_source(path, **kw)
     vcfg = replace(VOConfig(), **vo_over)
     mcfg = replace(MapConfig(), **map_over)
+    if not online_vo:        # what `kartvo odometry --offline` runs (--set keys stand)
+        vcfg = offline_vo_config(vcfg, src.camera.width, mcfg, set(vo_over))
     n = len(src)
     load0 = load()
     c0, t0 = time.process_time(), time.perf_counter()
@@ -92,6 +94,7 @@ def run_one(path: Path, vo_over: dict, map_over: dict) -> dict:
     s2 = score(gt, Trajectory(ts, ba.poses))
     length = s0.gt.path_length()
     out = {"recording": path.name, "frames": n, "keyframes": len(res.map.keyframes),
+           "n_features": vcfg.n_features, "detect_scale": vcfg.detect_scale_for(src.camera.width),
            "path_m": length, "ate_vo": s0.ate_sim3, "ate_loops": s1.ate_sim3,
            "ate_offline": s2.ate_sim3, "pct_offline": 100 * s2.ate_sim3 / length,
            "loops": len(search.loops), "load_before": load0, "load_after": load(),
@@ -134,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--set", action="append", default=[], metavar="vo|map.KEY=VALUE")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--online-vo", action="store_true",
+                    help="the VO with the online defaults (not --offline's cheaper front end, "
+                         "MapConfig.offline_n_features / offline_detect_width)")
     a = ap.parse_args(argv)
     over: dict[str, dict] = {"vo": {}, "map": {}}
     for kv in a.set:
@@ -146,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for label, path in recordings(a.only):
         for _ in range(a.repeat):
-            r = run_one(path, over["vo"], over["map"])
+            r = run_one(path, over["vo"], over["map"], a.online_vo)
             r["label"] = label
             rows.append(r)
             c, w = r["cpu_ms"], r["wall_ms"]

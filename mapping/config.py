@@ -108,6 +108,18 @@ class MapConfig:
     ba_ordering: str = "COLAMD"            # GTSAM elimination ordering (COLAMD | METIS)
     ba_outlier_px: float = 4.0             # dropped before the second pass (vo.ba: 4 px too)
     ba_min_obs: int = 2
+    # --- the VO of ``kartvo odometry --offline`` (mapping.offline.offline_vo_config) --------
+    # A cheaper front end for --offline, whose drift the loop closure + global BA remove: fewer
+    # SIFT features (the detector's pool is 2.5x this) detected on a smaller image (about this
+    # many px wide; online vo.config.SIFT_DETECT_WIDTH = 640), unless the user sets
+    # vo.n_features / vo.detect_scale. None = the VO's own value (the default: off).
+    # Measured with 700 and 552 (bench/offline_bench.py docstring): 0.64-0.73x the CPU of the VO
+    # defaults (kitti06, 4 alternating pairs), renders 0.010-0.035 % of the path (<= 0.1 %);
+    # but on kitti06 worse: --frames S:51 for S = 0, 2, 4 x detect width -12/0/+13 px, offline
+    # Sim(3) ATE median 0.033 m (0.016-0.042) against the defaults' 0.023 m (0.019-0.040,
+    # widths 630/640/650), and 0-50 itself 0.026 m (issue: 0.024). Hence off by default.
+    offline_n_features: int | None = None
+    offline_detect_width: int | None = None
 
     def cauchy_k(self, dim: int) -> float:
         """The Cauchy scale for a factor of dimension ``dim`` (see ``robust_k``)."""
@@ -133,6 +145,11 @@ class MapConfig:
             raise MapError(f"robust_k must be > 0, got {self.robust_k!r}")
         if not 0 < self.ratio < 1:
             raise MapError(f"ratio must be in (0, 1), got {self.ratio!r}")
+        if self.offline_n_features is not None and not self.offline_n_features >= 50:
+            raise MapError(f"offline_n_features must be >= 50, got {self.offline_n_features!r}")
+        if self.offline_detect_width is not None and not 64 <= self.offline_detect_width:
+            raise MapError(f"offline_detect_width must be >= 64 px, got "
+                           f"{self.offline_detect_width!r}")
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any], path: str | None = None) -> MapConfig:

@@ -55,6 +55,15 @@ class LoopClosureExtension:
             raise MapError("loop closure needs descriptors: use --matcher bf or flann, not klt")
         return cfg
 
+    def configure_source(self, args: argparse.Namespace, cfg, source):
+        """``--offline``: the cheaper front end of ``mapping.offline.offline_vo_config`` for
+        this camera, where the user did not set those VO keys."""
+        if not getattr(args, "offline", False):
+            return cfg
+        from mapping.offline import offline_vo_config
+
+        return offline_vo_config(cfg, source.camera.width, _map_config(args), _user_vo_keys(args))
+
     def apply(self, run):
         from mapping.closure import close_loops
         from mapping.loops import find_loops
@@ -111,6 +120,15 @@ class LoopClosureExtension:
             artifacts["loop plot"] = str(plot_closure(args.loop_plot, gt, run.trajectory, tr,
                                                       closed.loop_pairs))
         return replace_trajectory(run, tr, *lines, **artifacts)
+
+
+def _user_vo_keys(args: argparse.Namespace) -> set[str]:
+    """[vo] keys the user set: --preset, --config files, --set."""
+    if not hasattr(args, "config"):
+        return set()
+    from vo.cliutil import settings_from_args
+
+    return {k for layer in settings_from_args(args).layers for k in layer.values.get("vo", {})}
 
 
 def _map_config(args: argparse.Namespace):

@@ -84,6 +84,25 @@ def _project(T_wc: np.ndarray, X: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.stack([K[0, 0] * Pc[:, 0] / z + K[0, 2], K[1, 1] * Pc[:, 1] / z + K[1, 2]], 1)
 
 
+def offline_vo_config(vo_cfg, width: int, cfg: MapConfig | None = None,
+                      user_keys: frozenset[str] | set[str] = frozenset()):
+    """The VOConfig ``--offline`` runs: ``vo_cfg`` with ``MapConfig.offline_n_features`` and a
+    detect scale of ``offline_detect_width / width`` (SIFT / RootSIFT only), except for the keys
+    in ``user_keys`` (what the user set: theirs stand)."""
+    from dataclasses import replace
+
+    cfg = cfg or MapConfig()
+    if vo_cfg.features not in ("sift", "rootsift"):
+        return vo_cfg
+    over: dict = {}
+    if cfg.offline_n_features is not None and "n_features" not in user_keys:
+        over["n_features"] = int(cfg.offline_n_features)
+    if cfg.offline_detect_width is not None and "detect_scale" not in user_keys:
+        over["detect_scale"] = float(min(1.0, max(0.2, cfg.offline_detect_width /
+                                                  max(int(width), 1))))
+    return replace(vo_cfg, **over) if over else vo_cfg
+
+
 def global_bundle_adjustment(snapshot, closed, cfg: MapConfig | None = None) -> BundleResult:
     """Bundle-adjust ``snapshot``'s keyframes and points starting from the loop-closed
     ``closed`` (:class:`mapping.closure.ClosedRun`)."""

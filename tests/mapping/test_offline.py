@@ -67,3 +67,26 @@ def test_bad_options_one_line_before_the_run(tmp_path: Path, extra, message):
     assert message in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
     assert not (tmp_path / "t.txt").exists()
+
+
+def test_offline_vo_config_width_rule_and_user_keys():
+    """--offline's cheaper front end (MapConfig.offline_*): a detect scale for the camera's
+    width, the user's own vo keys kept, ORB untouched, off by default."""
+    from dataclasses import replace
+
+    from mapping.config import MapConfig
+    from mapping.offline import offline_vo_config
+    from vo.config import VOConfig
+
+    vo = VOConfig()
+    assert offline_vo_config(vo, 1226, MapConfig()) == vo          # default: off
+    m = replace(MapConfig(), offline_n_features=700, offline_detect_width=552)
+    c = offline_vo_config(vo, 1226, m)
+    assert c.n_features == 700 and c.detect_scale == pytest.approx(552 / 1226)
+    assert c.detect_scale_for(1226) == pytest.approx(552 / 1226)
+    assert offline_vo_config(vo, 400, m).detect_scale == 1.0        # never upsampled
+    kept = offline_vo_config(replace(vo, n_features=1500, detect_scale=0.6), 1226, m,
+                             {"n_features", "detect_scale"})
+    assert kept.n_features == 1500 and kept.detect_scale == 0.6
+    orb = replace(vo, features="orb")
+    assert offline_vo_config(orb, 1226, m) == orb

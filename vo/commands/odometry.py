@@ -69,6 +69,8 @@ class OdometryExtension(Protocol):
 
     # optional: ``check_source(args, source)`` - checks that need the opened source (its
     # camera, its length); called before the VO run, like ``check``
+    # optional: ``configure_source(args, cfg, source) -> VOConfig`` - settings that depend on
+    # the source (e.g. --offline's detect scale for the camera's width); after check_source
 
     def configure(self, args: argparse.Namespace, cfg: VOConfig) -> VOConfig: ...
 
@@ -183,6 +185,9 @@ def main(argv: list[str]) -> int:
     for ext in active:
         if hasattr(ext, "check_source"):
             ext.check_source(args, src)   # e.g. a map built from another camera: now, not later
+    for ext in active:
+        if hasattr(ext, "configure_source"):
+            cfg = ext.configure_source(args, cfg, src)
     frames, n = frames_of(src, cfg.max_frames)
     res = run_vo(frames, src.camera, cfg,
                  progress=lambda it: progress(it, total=n, desc="odometry"))
