@@ -18,6 +18,7 @@ dropped (a puddle edge found first loses to the boundary beside it).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -41,6 +42,9 @@ BORDER_LINES = 24  # border-piece search: Hough lines kept ...
 BORDER_FITS = 8    # ... and marking fits tried (distinct lines; flat texture lines come first)
 BORDER_PX = 6.0    # a border piece's end lies this close to the side border (the last profiles
 #                    reaching past the border are incomplete)
+FOLLOW_BORDER_PX = 16.0  # prior_first: a followed fit whose near end is this close to the image
+#                          border is complete (a marking's centre stops about a line width,
+#                          ~15 px near the kart at 848x480, short of the border it leaves by)
 
 
 @dataclass(frozen=True)
@@ -92,13 +96,23 @@ class SideResult:
     reason: str
     widened: bool = False  # found only after widening the narrow threshold bands
     rivals: tuple[MarkingFit, ...] = ()  # the band's other marking fits (for the width check)
+    prior_first: bool = False  # taken from the previous frame's line without the search
 
 
 class LaneDetector:
-    """Detects the ego lane's boundaries in single images; never raises on bad images."""
+    """Detects the ego lane's boundaries in single images; never raises on bad images.
 
-    def __init__(self, cfg: LaneConfig) -> None:
+    ``prior_first`` (the controller's choice, see :mod:`lanefollow.pipeline`): on a side with a
+    prior line (the previous frame's boundary), that line is fitted first, and a fit as long as
+    a fit gets (``1.5 x support >= MAX_PROFILES``, the rule that also ends the band search) that
+    passes the slope, angle and vanishing-point tests is taken without the candidate search;
+    otherwise the search runs as without it. This bounds a frame's work to one marking fit per
+    side while a boundary is followed (the search tries up to ``max_fits`` lines per side). When
+    the two sides' fits are then not a lane width apart, those sides are searched again."""
+
+    def __init__(self, cfg: LaneConfig, prior_first: bool = False) -> None:
         self.cfg = cfg
+        self.prior_first = prior_first
         self.pre = Preprocessor(cfg)
         # a line seen in the previous frame needs less support to be accepted again (shrinking
         # pieces of a boundary leaving the view in a bend)
@@ -131,20 +145,41 @@ class LaneDetector:
                         ) -> LaneBoundaries:
         cfg = self.cfg
         width, height = prep.image_size
-        cands = hough_candidates(prep, cfg)
-        sides = side_of(cands, width, cfg) if len(cands) else np.zeros(0, int)
-        results = {}
+        hough: list[tuple[Candidates, np.ndarray]] = []
+
+        def lines() -> tuple[Candidates, np.ndarray]:
+            """The Hough candidates and their sides (computed once, and only when a side is
+            searched)."""
+            if not hough:
+                cands = hough_candidates(prep, cfg)
+                hough.append((cands, side_of(cands, width, cfg) if len(cands)
+                              else np.zeros(0, int)))
+            return hough[0]
+
+        results: dict[str, SideResult] = {}
+        followed: dict[str, SideResult | None] = {}
         for side, name in ((1, "left"), (-1, "right")):
-            res = self._side(prep, cands.take(np.flatnonzero(sides == side)), side)
             seg = None if prior is None else (prior.left if side > 0 else prior.right)
-            if (res.fit is None or res.widened) and seg is not None:
-                # nothing in the narrow bands: the line followed from the previous frame is the
-                # better guess than a line found only with widened thresholds
-                res = self._from_prior(prep, seg, name) or res
-            if res.fit is None:
-                res = self._border_piece(prep, side, name) or res
-            results[name] = res
+            if self.prior_first and seg is not None:
+                fol = followed[name] = self._from_prior(prep, seg, name)
+                if fol is not None and self._complete(prep, fol.fit, side, name):
+                    results[name] = SideResult(fol.fit, "followed the previous frame's line, "
+                                                        f"marking fit on {fol.fit.support} "
+                                                        "profiles", prior_first=True)
+                    continue
+            results[name] = self._search(prep, lines, side, name, seg, followed)
         left, right = results["left"].fit, results["right"].fit
+        if (left is not None and right is not None and cfg.width_tolerance > 0
+                and (results["left"].prior_first or results["right"].prior_first)):
+            ratio = lane_width_ratio(left.segment, right.segment, cfg, width, height)
+            if ratio is not None and abs(ratio - 1.0) > cfg.width_tolerance:
+                # not a lane width apart: the followed line may have drifted onto something
+                # else; the sides it gave are searched as without prior_first
+                for side, name in ((1, "left"), (-1, "right")):
+                    if results[name].prior_first:
+                        seg = prior.left if side > 0 else prior.right  # type: ignore[union-attr]
+                        results[name] = self._search(prep, lines, side, name, seg, followed)
+                left, right = results["left"].fit, results["right"].fit
         if left is not None and right is not None:
             y = prep.y0 + prep.marks.shape[0] - 1.0
             if segment_x_at(left.segment, y) >= segment_x_at(right.segment, y) - 2.0:
@@ -181,6 +216,42 @@ class LaneDetector:
         reason = f"left: {results['left'].reason}; right: {results['right'].reason}"
         return LaneBoundaries(None if left is None else left.segment,
                               None if right is None else right.segment, confidence, reason)
+
+    def _complete(self, prep: Prepared, fit: MarkingFit | None, side: int, name: str) -> bool:
+        """A followed fit that the candidate search could not better: as long as a fit gets
+        (the rule that ends the band search) or reaching the image's bottom row or this side's
+        border at its near end (a boundary leaving the view; a rival outlasting it would have
+        to be longer than the visible marking), with the search's own minimum support, and
+        passing the slope, angle and vanishing-point tests the search applies."""
+        if fit is None:
+            return False
+        width, height = prep.image_size
+        roi_h = prep.marks.shape[0]
+        if fit.support < max(5, int(self.cfg.ridge_min_support * roi_h)):
+            return False
+        x1, y1 = fit.segment[0], fit.segment[1]
+        border = 0.0 if side > 0 else width - 1.0
+        reaches = (y1 >= prep.y0 + roi_h - 1.0 - FOLLOW_BORDER_PX
+                   or abs(x1 - border) <= FOLLOW_BORDER_PX)
+        if not (1.5 * fit.support >= MAX_PROFILES or reaches):
+            return False
+        return self._plausible(fit.segment, width, height, name)
+
+    def _search(self, prep: Prepared, lines: Callable[[], tuple[Candidates, np.ndarray]],
+                side: int, name: str, seg: Segment | None,
+                followed: dict[str, SideResult | None]) -> SideResult:
+        """One side without prior_first: the candidate search, then the previous frame's line
+        (``followed[name]`` when already fitted), then the border-piece search."""
+        cands, sides = lines()
+        res = self._side(prep, cands.take(np.flatnonzero(sides == side)), side)
+        if (res.fit is None or res.widened) and seg is not None:
+            # nothing in the narrow bands: the line followed from the previous frame is the
+            # better guess than a line found only with widened thresholds
+            fol = followed[name] if name in followed else self._from_prior(prep, seg, name)
+            res = fol or res
+        if res.fit is None:
+            res = self._border_piece(prep, side, name) or res
+        return res
 
     def _side(self, prep: Prepared, cands: Candidates, side: int) -> SideResult:
         cfg = self.cfg

@@ -58,8 +58,9 @@ _SKIPPED = SideReading(0.0, 0.0, None, "not read this tick (centre camera health
 
 class LanePipeline:
     def __init__(self, cfg: LaneConfig, camera: object | None = None, track: bool = True,
-                 parallel: bool = True, alternate_sides: bool = True) -> None:
-        self.detector = LaneDetector(cfg)
+                 parallel: bool = True, alternate_sides: bool = True,
+                 prior_first: bool = True) -> None:
+        self.detector = LaneDetector(cfg, prior_first=prior_first)
         self.camera = camera
         self._track = track
         self._build(cfg)

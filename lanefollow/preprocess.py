@@ -4,6 +4,7 @@ Gaussian blur, dilation for weak edges, and Canny (seed study Part 2, Fig. 6).""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -58,16 +59,27 @@ class Prepared:
 
     ``marks`` is the smoothed marking channel of the ROI at full resolution (float32, for the
     sub-pixel fit), ``edges`` the Canny map (at ``scale`` of full resolution), ``y0`` the image row
-    of the ROI's first row, ``x0`` its first column.
+    of the ROI's first row, ``x0`` its first column. ``edge_map`` is the Canny map or the function
+    that makes it: :attr:`edges` runs it on first use only (a frame whose boundaries are followed
+    from the previous frame needs no Hough lines, so no edges).
     """
 
     marks: np.ndarray
-    edges: np.ndarray
+    edge_map: np.ndarray | Callable[[], np.ndarray]
     y0: int
     x0: int
     scale: float
     image_size: tuple[int, int]  # (width, height) of the full image
     paint: float = 255.0         # the brightest markings' level in ``marks`` (99th percentile)
+
+    @property
+    def edges(self) -> np.ndarray:
+        e = self.__dict__.get("_edges")
+        if e is None:
+            m = self.edge_map
+            e = m() if callable(m) else m
+            object.__setattr__(self, "_edges", e)  # (a cache; the fields stay as they are)
+        return e
 
 
 def percentile_level(img: np.ndarray, pct: float) -> float:
@@ -223,18 +235,21 @@ class Preprocessor:
             chan = self._tophat(chan, w)
         marks = chan.astype(np.float32)
         scale = float(self.cfg.process_scale)
-        small = chan
-        if scale != 1.0:
-            small = cv2.resize(chan, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         paint = percentile_level(chan, 99.0)
-        if self.cfg.normalize_pct > 0:
-            small = stretch(small, self.cfg.normalize_pct,
-                            paint if small is chan and self.cfg.normalize_pct == 99.0 else None)
-        if self.kernel is not None:
-            small = cv2.dilate(small, self.kernel)
-        edges = cv2.Canny(small, self.cfg.canny_low, self.cfg.canny_high)
-        mask = exclusion_mask(edges.shape, self.cfg.exclude, w, h, x0, y0, scale)
-        if mask is not None:
-            edges = cv2.bitwise_and(edges, mask)
-        return Prepared(marks=marks, edges=edges, y0=y0, x0=x0, scale=scale, image_size=(w, h),
-                        paint=paint)
+
+        def edges() -> np.ndarray:
+            small = chan
+            if scale != 1.0:
+                small = cv2.resize(chan, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            if self.cfg.normalize_pct > 0:
+                small = stretch(small, self.cfg.normalize_pct,
+                                paint if small is chan and self.cfg.normalize_pct == 99.0
+                                else None)
+            if self.kernel is not None:
+                small = cv2.dilate(small, self.kernel)
+            e = cv2.Canny(small, self.cfg.canny_low, self.cfg.canny_high)
+            mask = exclusion_mask(e.shape, self.cfg.exclude, w, h, x0, y0, scale)
+            return e if mask is None else cv2.bitwise_and(e, mask)
+
+        return Prepared(marks=marks, edge_map=edges, y0=y0, x0=x0, scale=scale,
+                        image_size=(w, h), paint=paint)
