@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from lanefollow.config import LaneConfig
+from lanefollow.evaluate import mapd as _mapd
 from lanefollow.lines import Segment
 from lanefollow.preprocess import Prepared
 
@@ -247,8 +249,16 @@ def ego_pair(cands: list[Band], prior: tuple[Segment | None, Segment | None] | N
 # --- the adaptive default (preset "auto") ---------------------------------------------------
 
 WIDE_MAX_WIDTH = 320    # images at most this wide: a small wide-angle RC camera (`wide` preset)
-CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green", "white_yellow")
-POLARITY = {"dark": "dark on light"}
+CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green", "white_yellow",
+            "dark_grey")
+POLARITY = {"dark": "dark on light", "dark_grey": "dark on light"}
+# channels made by inverting the image (no such channel in lanefollow.preprocess.to_channel):
+# ``dark_grey`` is 255 - luminance, dark or coloured (red, blue, green) tape on a light floor. A
+# JPEG frame keeps its luminance at full resolution and its colour at half (4:2:0), so thin
+# coloured tape is sharp only there (measured on the indoor renders, development seeds 0-2,
+# channel forced: red tape F1 0.74 in yellow, 0.80 in red_minus_blue, 0.875 in dark_grey;
+# blue tape 0.89 in blue, 0.96 in dark_grey). Reflections are dark in it (no specular cut).
+INVERTED = {"dark_grey": "grey"}
 RECHECK = 50            # frames between re-checks of the channel choice ...
 FIRST = 5               # ... after scoring each frame until this many showed any marking (the
 #                         operator frames at a tub's start, a black frame, do not count)
@@ -259,6 +269,15 @@ HOUGH_PREF = 1.1        # the Hough search replaces traced bands above this conf
 #                         NOT independent: chosen after measuring the drives it decides (1.0:
 #                         SigsFig sign agreement 0.995, granite tub 35 0.571; 1.1: 0.980,
 #                         0.747; 1.2: 0.965, 0.745)
+FILL_AGREE = 0.6        # a side the chosen method misses is taken from the other one when the
+#                         two agreed (AGREE_PX) on at least this share of the sides both found
+#                         in the run, one standard error counted against them. Measured
+#                         agreement: granite labels 10 of 32 (a fill there: FP 0 -> 5), SigsFig
+#                         drive 60 of 109 (fills 25 frames: sign agreement 0.980 -> 0.977 at
+#                         0.5), indoor renders (development seeds 0-2) 0.57-1.0 per scene (F1
+#                         0.914 -> 0.925 with 0.6, 0.932 with 0.5). Set after seeing these: not
+#                         a held-out figure
+AGREE_PX = 3.0          # ... agreeing: MAPD within this (px)
 SWITCH = 1.5            # another channel must score this many times the current one
 HORIZON_TOL = 0.03      # larger cameras: the horizon seen in the image (geometry.vanishing_row,
 #                         median over the first FIRST frames that give one) replaces the
@@ -281,21 +300,29 @@ class Adaptation:
     method: str = ""      # "trace" (traced bands) or "hough" (the Hough search), wide profile
     horizon: float = math.nan   # horizon row used, fraction of the height
     horizon_source: str = ""    # "settings" or "image" (larger cameras: see HORIZON_TOL)
+    filled: int = 0       # frames with a side taken from the other method (wide profile, see
+    #                       FILL_AGREE)
+    agreement: tuple[int, int] = (0, 0)   # sides on which the two methods agreed / both found
 
     def to_json(self) -> dict[str, object]:
         return {"profile": self.profile, "channel": self.channel, "polarity": self.polarity,
                 "roi": list(self.roi), "frames": self.frames, "switches": self.switches,
                 "method": self.method, "horizon": round(self.horizon, 3),
-                "horizon_source": self.horizon_source,
+                "horizon_source": self.horizon_source, "filled": self.filled,
+                "agreement": list(self.agreement),
                 "scores": {k: round(v, 1) for k, v in self.scores.items()}}
 
     def line(self) -> str:
         how = f", boundaries by {self.method}" if self.method else ""
         hz = (f", horizon {self.horizon:.2f} (from the {self.horizon_source})"
               if self.horizon_source else "")
+        fill = ""
+        if self.method and self.agreement[1]:
+            fill = (f", methods agreed on {self.agreement[0]} of {self.agreement[1]} sides, "
+                    f"{self.filled} frames filled by the other")
         return (f"adaptive default: {self.profile} camera profile{how}, channel {self.channel} "
                 f"({self.polarity}), ROI rows {self.roi[0]:.2f}-{self.roi[1]:.2f} of the "
-                f"height{hz}, {self.switches} channel switches over {self.frames} frames")
+                f"height{hz}, {self.switches} channel switches over {self.frames} frames{fill}")
 
 
 def user_overrides(cfg: LaneConfig) -> dict[str, object]:
@@ -345,6 +372,7 @@ class AdaptiveDetector:
         self._hough: object | None = None
         self.method = "trace"
         self.n_chan = self.n_meth = self.n_prof = 0
+        self.n_both = self.n_agree = self.n_filled = 0   # sides both methods found / agreed on
         self.last: tuple[Band | None, Band | None] = (None, None)
         self._rows: list[float] = []      # vanishing rows seen in the first frames
         self._base: dict[str, tuple[LaneConfig, LaneConfig]] = {}
@@ -356,7 +384,12 @@ class AdaptiveDetector:
         pre = self._pre.get(channel)
         if pre is None:
             assert self.cfg is not None
-            pre = self._pre[channel] = Preprocessor(self.cfg, channel=channel)
+            cfg, ch = self.cfg, channel
+            if channel in INVERTED:
+                cfg, ch = _replace(cfg, specular=False), INVERTED[channel]
+            pre = self._pre[channel] = Preprocessor(cfg, channel=ch)
+        if channel in INVERTED:
+            image = cv2.bitwise_not(image)
         return pre.run(image)  # type: ignore[attr-defined]
 
     def _trace(self, image: np.ndarray, channel: str,
@@ -407,7 +440,7 @@ class AdaptiveDetector:
                        + self.side_scores["right"].get(k, 0.0) for k in CHANNELS}
 
     def detect(self, image: np.ndarray | None, prior: object | None = None) -> object:
-        from lanefollow.boundaries import LaneBoundaries, LaneDetector, check_image
+        from lanefollow.boundaries import LaneBoundaries, check_image
 
         bad = check_image(image)
         if bad:
@@ -433,6 +466,7 @@ class AdaptiveDetector:
                 self._hough = None
                 self._conf = {}
                 self.n_chan = self.n_meth = self.n_prof = 0
+                self.n_both = self.n_agree = self.n_filled = 0
                 self._rows = []
             if self.profile != "wide" and not keep:
                 from lanefollow.config import load_config
@@ -473,8 +507,8 @@ class AdaptiveDetector:
         # wins (measured: granite labels 0.56 vs 0.32, SigsFig tarp 0.62 vs 0.78)
         best_ch = max(self.scores, key=lambda k: self.scores[k]) if self.scores else "white"
         best_ch = best_ch if best_ch in self.channels.values() else self.channels["left"]
-        if self._hough is None or self._hough.cfg.channel != best_ch:
-            self._hough = LaneDetector(_replace(self.cfg, auto=False, channel=best_ch))
+        if self._hough is None or self._hough.channel != best_ch:
+            self._hough = _ChannelDetector(self.cfg, best_ch)
         first = self.n_meth < FIRST
         if first or self.frames % RECHECK == 0:
             # re-checked like the channel: what the first frames showed (the operator at the
@@ -497,10 +531,60 @@ class AdaptiveDetector:
                          pick, self.frames)
                 self.method = pick
                 self.switches += 1
-            return traced if self.method == "trace" else houghed
+            self._tally(traced, houghed)
+            if self.method == "trace":
+                return self._fill(traced, houghed)
+            return self._fill(houghed, traced)
         if self.method == "hough":
-            return self._hough.detect(image, prior)  # type: ignore[arg-type]
-        return self._traced(image, prior, h)
+            got = self._hough.detect(image, prior)  # type: ignore[arg-type]
+            return self._fill(got, None, lambda: self._traced(image, prior, h))
+        got = self._traced(image, prior, h)
+        return self._fill(got, None, lambda: self._hough.detect(image, prior))  # type: ignore
+
+    def _tally(self, a: object, b: object) -> None:
+        """Count the sides both methods found and those where they agree (MAPD within
+        AGREE_PX): how far the other method can be trusted to fill a side in this run."""
+        for side in ("left", "right"):
+            sa, sb = getattr(a, side), getattr(b, side)
+            if sa is not None and sb is not None:
+                self.n_both += 1
+                self.n_agree += _mapd(sa, sb) <= AGREE_PX
+
+    def _fill(self, got: object, other: object | None,
+              later: Callable[[], object] | None = None) -> object:
+        """``got`` (the chosen method's boundaries) with a side it misses taken from the other
+        method, when the two methods agreed on at least FILL_AGREE of the sides both found in
+        this run (at least FIRST of them) and the filled pair is a lane (not one marking, not
+        crossing below the horizon of the run's other pairs)."""
+        from lanefollow.boundaries import LaneBoundaries
+
+        if got.count == 2 or not self.fill_trusted():  # type: ignore[attr-defined]
+            return got
+        if other is None:
+            assert later is not None
+            other = later()
+            self._tally(got, other)
+            if not self.fill_trusted():
+                return got
+        left = got.left if got.left is not None else other.left  # type: ignore[attr-defined]
+        right = got.right if got.right is not None else other.right  # type: ignore
+        if left is got.left and right is got.right:  # type: ignore[attr-defined]
+            return got
+        if left is not None and right is not None and _close(left, right, 2.0):
+            return got
+        name = "left" if left is not got.left else "right"  # type: ignore[attr-defined]
+        self.n_filled += 1
+        return LaneBoundaries(left, right, got.confidence,  # type: ignore[attr-defined]
+                              f"{got.reason}; {name} filled by the other method")  # type: ignore
+
+    def fill_trusted(self) -> bool:
+        """The two methods agreed on FILL_AGREE of the sides both found, counting one standard
+        error against them (a few comparisons prove little)."""
+        n = self.n_both
+        if n < FIRST:
+            return False
+        p = self.n_agree / n
+        return p - math.sqrt(p * (1.0 - p) / n) >= FILL_AGREE
 
     def _horizon_from_image(self, image: np.ndarray) -> None:
         """Larger cameras: the horizon seen in the image over the first frames; where it is
@@ -561,7 +645,7 @@ class AdaptiveDetector:
                           (cfg.roi_top, cfg.roi_bottom),
                           self.frames, self.switches, dict(self.scores),
                           self.method if self.profile == "wide" else "", cfg.horizon,
-                          self._horizon_source())
+                          self._horizon_source(), self.n_filled, (self.n_agree, self.n_both))
 
     def _horizon_source(self) -> str:
         if self.profile not in self._base or self.profile not in self._trial:
@@ -614,6 +698,27 @@ class ScaledDetector:
         b = self.det.detect(small, pr)
         return LaneBoundaries(self._map(b.left, 1.0 / f), self._map(b.right, 1.0 / f),
                               b.confidence, b.reason)
+
+
+class _ChannelDetector:
+    """The Hough search of ``LaneDetector`` on one marking channel, including the channels of
+    INVERTED (run on the inverted image)."""
+
+    def __init__(self, cfg: LaneConfig, channel: str) -> None:
+        from lanefollow.boundaries import LaneDetector
+
+        self.channel = channel
+        self.invert = channel in INVERTED
+        kw: dict[str, object] = {"auto": False, "channel": INVERTED.get(channel, channel)}
+        if self.invert:
+            kw["specular"] = False
+        self.cfg = _replace(cfg, **kw)
+        self.det = LaneDetector(self.cfg)
+
+    def detect(self, image: np.ndarray, prior: object | None = None) -> object:
+        if self.invert:
+            image = cv2.bitwise_not(image)
+        return self.det.detect(image, prior)  # type: ignore[arg-type]
 
 
 def _replace(cfg: LaneConfig, **kw: object) -> LaneConfig:

@@ -73,7 +73,11 @@ def test_auto_traces_tape_of_either_polarity(bright):
     det = LaneDetector(load_config("auto"))
     b = det.detect(img)
     a = det.adaptive.adaptation()
-    assert a.profile == "wide" and a.channel == ("white" if bright else "dark")
+    assert a.profile == "wide"
+    if bright:
+        assert a.channel == "white" and a.polarity == "light on dark"
+    else:   # grey tape is as dark in 255 - max(B, G, R) as in 255 - luminance
+        assert a.polarity == "dark on light" and "white" not in a.channel
     assert b.left is not None and b.right is not None
     assert mapd(left, b.left) < 1.0 and mapd(right, b.right) < 1.0
 

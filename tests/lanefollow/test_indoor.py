@@ -49,29 +49,39 @@ def test_reflections_are_compact_bright_blobs_on_the_floor():
     assert (floor >= 250).sum() >= 20               # clipped reflection cores exist
 
 
+HELD_OUT_SEEDS = (100, 101, 102, 103, 104)
+
+
 @pytest.mark.slow
 def test_adaptive_default_on_unseen_indoor_scenes():
     """The adaptive default (no preset named) on the seven styles (white tape on granite, blue,
-    green, red, yellow and dark tape on a light floor, a printed road mat), seed 100, 12 views
-    each. Measured (deterministic renders and detector): F1 0.800, precision 0.983 (1 FP),
-    MAPD 0.50 px; seeds 100 and 101 over 16 views: F1 0.827, P 1.0, MAPD 0.59 px. The
-    issue's target F1 >= 0.95 is NOT met: far and border pieces of tape are missed (recall
-    0.67-0.71), and one road-mat scene picks the wrong channel for the yellow centre line."""
+    green, red, yellow and dark tape on a light floor, a printed road mat), seeds 100-104 (never
+    used while developing: seeds 0-9 were), 12 views each, pooled. Measured (deterministic
+    renders and detector): per seed F1 0.809 0.800 0.943 0.943 0.865 (std 0.070, so the pooled
+    figure's standard error ~0.031), pooled F1 0.876, precision 0.982 (6 FP), recall 0.79.
+    Before the luminance channel and the fill of adaptive.FILL_AGREE: pooled 0.863 (per seed
+    0.800 0.841 0.916 0.909 0.841); on the development seeds 3-9 the same change gave 0.879 ->
+    0.938, so most of its gain there did not carry over. The issue's target F1 >= 0.95 is NOT
+    met: flat far tape in bends and the road mat's yellow centre dashes are missed (road mat
+    F1 0.29-0.59 per seed)."""
     labels, dets = [], {}
-    for style in STYLES:
-        sc = IndoorScene(style, seed=100)
-        rng = np.random.default_rng(101)
-        det = LaneDetector(load_config("auto"))
-        n, length = 12, sc.length()
-        for i in range(n):
-            x, y, yaw = sc.pose_at((i + rng.uniform(0, 1)) * length / n,
-                                   rng.uniform(-0.12, 0.12) * sc.lane_width / 0.6,
-                                   rng.uniform(-8, 8))
-            key = f"{style}/{i}"
-            labels.append({"file": key, **sc.labels(x, y, yaw)})
-            dets[key] = det.detect(sc.render(x, y, yaw, frame_seed=i)).to_json()
+    for seed in HELD_OUT_SEEDS:
+        for style in STYLES:
+            sc = IndoorScene(style, seed=seed)
+            rng = np.random.default_rng(seed + 1)
+            det = LaneDetector(load_config("auto"))
+            n, length = 12, sc.length()
+            for i in range(n):
+                x, y, yaw = sc.pose_at((i + rng.uniform(0, 1)) * length / n,
+                                       rng.uniform(-0.12, 0.12) * sc.lane_width / 0.6,
+                                       rng.uniform(-8, 8))
+                key = f"{seed}/{style}/{i}"
+                labels.append({"file": key, **sc.labels(x, y, yaw)})
+                dets[key] = det.detect(sc.render(x, y, yaw, frame_seed=i)).to_json()
     r = evaluate(labels, dets)
     print(r.table())
-    assert r.images.precision >= 0.95
-    assert r.images.f1 >= 0.77
-    assert r.mapd_mean() <= 0.6
+    # margins: twice the standard error of the pooled figure over the seeds (F1 0.031,
+    # precision 0.016 from the per-seed spread 0.035), MAPD per seed 0.31-0.64 px
+    assert r.images.f1 >= 0.876 - 2 * 0.031
+    assert r.images.precision >= 0.982 - 2 * 0.016
+    assert r.mapd_mean() <= 0.8
