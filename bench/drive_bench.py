@@ -68,7 +68,8 @@ def latency(args: argparse.Namespace) -> dict:
                   fps=args.fps)
     cfg = load_config("kart", width=args.width, height=args.height)
     pipe = LanePipeline(cfg, rig.camera("centre"), parallel=not args.sequential,
-                        alternate_sides=not args.both_sides)
+                        alternate_sides=not args.both_sides,
+                        prior_first=not args.search_every_frame)
     bare: list[float] = []
     bare_cpu: list[float] = []
     bare_pcpu: list[float] = []
@@ -110,6 +111,8 @@ def latency(args: argparse.Namespace) -> dict:
            "realtime_factor": round(r["sim_time_s"] / wall, 3), "final_state": r["final_state"],
            "side_reads": "sequential" if args.sequential else "worker thread",
            "side_cameras": "both every tick" if args.both_sides else "alternating when healthy",
+           "detection": ("search every frame" if args.search_every_frame
+                         else "prior_first (follow the previous lines, search the rest)"),
            "load_1min_start_end": f"{load0:.2f} / {os.getloadavg()[0]:.2f}"}
     print("\n| metric | value |\n|---|---|")
     for k, v in out.items():
@@ -201,6 +204,9 @@ def main() -> int:
                    help="latency: read the side cameras after the centre (no worker thread)")
     p.add_argument("--both-sides", action="store_true",
                    help="latency: read both side cameras every tick (no alternation)")
+    p.add_argument("--search-every-frame", action="store_true",
+                   help="latency: the candidate search on every frame (no prior_first: how "
+                        "the controller detected before 2026-12-18's third session)")
     p.add_argument("--json", default=None, help="write the results here")
     args = p.parse_args()
     out = latency(args) if args.mode == "latency" else randomized(args)

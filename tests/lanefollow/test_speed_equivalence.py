@@ -16,7 +16,8 @@ from lanefollow.evaluate import evaluate, load_labels
 from lanefollow.files import iter_items
 
 
-def _run(rec, prior_first: bool, monkeypatch) -> tuple[dict, np.ndarray, list[str]]:
+def _run(rec, prior_first: bool, monkeypatch,
+         ) -> tuple[dict, np.ndarray, list[str], np.ndarray]:
     calls = [0]
     fit = boundaries.fit_marking
 
@@ -27,16 +28,17 @@ def _run(rec, prior_first: bool, monkeypatch) -> tuple[dict, np.ndarray, list[st
     monkeypatch.setattr(boundaries, "fit_marking", counted)
     det = LaneDetector(load_config("kart"), prior_first=prior_first)
     items, _, _ = iter_items(rec, "centre")
-    prev, dets, fits, reasons = None, {}, [], []
+    prev, dets, fits, reasons, had_prior = None, {}, [], [], []
     for it in items:
         calls[0] = 0
+        had_prior.append(prev is not None)
         b = det.detect(it.image, prev)
         prev = b if b.count else None
         dets[it.key] = b.to_json()
         fits.append(calls[0])
         reasons.append(b.reason)
     monkeypatch.setattr(boundaries, "fit_marking", fit)
-    return dets, np.asarray(fits), reasons
+    return dets, np.asarray(fits), reasons, np.asarray(had_prior)
 
 
 @pytest.mark.slow
@@ -46,8 +48,8 @@ def test_prior_first_keeps_the_figures_with_fewer_fits(eval_recordings, monkeypa
     mean 2.24, p99 6 (the closed loop's 30 fps frames: p99 2)."""
     rec = next(r for r in eval_recordings if "ccw-edge" in r.name)
     labels, _ = load_labels(rec / "groundtruth" / "lanes_centre.json")
-    d0, f0, _ = _run(rec, False, monkeypatch)
-    d1, f1, reasons = _run(rec, True, monkeypatch)
+    d0, f0, _, _ = _run(rec, False, monkeypatch)
+    d1, f1, reasons, had_prior = _run(rec, True, monkeypatch)
     e0, e1 = evaluate(labels, d0), evaluate(labels, d1)
     print(f"search F1 {e0.images.f1:.4f} MAPD {e0.mapd_mean():.3f} fits mean {f0.mean():.2f} "
           f"p99 {np.percentile(f0, 99):.0f}; prior_first F1 {e1.images.f1:.4f} MAPD "
@@ -60,6 +62,8 @@ def test_prior_first_keeps_the_figures_with_fewer_fits(eval_recordings, monkeypa
     followed = sum(r.count("followed the previous frame's line") for r in reasons)
     print(f"sides followed: {followed} of {2 * len(reasons)}")
     assert followed >= 0.6 * 2 * len(reasons)
+    # with a prior the frame's fits are at most the search's
+    assert f1[had_prior].max() <= f0.max()
 
 
 def test_a_prior_on_nothing_gives_the_search(eval_recordings):
