@@ -104,8 +104,13 @@ def test_granite_labels_with_the_default():
     Measured (deterministic, one pass over the 33 frames): TP 26, FP 0, FN 7: precision 1.0,
     recall 0.79, F1 0.881, MAPD mean 0.68 px (median 0.36); before the reflection cut
     (adaptive.BLOB_WIDTH, chosen on tub 35) TP 23, F1 0.821. Per tub, each run alone: tub 10
-    0.952 (development), 34 0.842 (held out), 35 0.706 -> 0.842 (development). The issue's
-    target is F1 >= 0.90: NOT met; this guards the measured figure (one image below it)."""
+    0.952 (development), 34 0.842 (held out), 35 0.706 -> 0.842 (development). Unchanged by
+    the luminance channel and the side fill (the two methods agree on 3 of 7 sides here, so
+    nothing is filled: adaptive.FILL_AGREE). Outputting the traced bands until the method is
+    decided would give TP 27, F1 0.900 (the first frame's Hough answer is 18 px off), but costs
+    the indoor renders 4 sides (development seeds 3-9, F1 0.938 -> 0.934): not adopted. The
+    issue's target is F1 >= 0.90: NOT met; this guards the measured figure (one image below
+    it)."""
     dataset("donkeycar_tub_indoor_granite")
     entries, base = load_labels(LABELS)
     assert len(entries) == 33
@@ -179,3 +184,48 @@ def test_horizon_from_the_image_moves_the_roi():
     assert a.horizon_source == "image" and "from the image" in a.line()
     assert abs(a.horizon - horizon_row(cfg) / cfg.height) < 0.015
     assert a.roi[0] > a.horizon
+
+
+def test_luminance_channel_traces_coloured_tape_after_jpeg():
+    """``dark_grey`` (255 - luminance, adaptive.INVERTED): red and blue tape on a light floor are
+    dark in luminance, which a JPEG keeps at full resolution; the traced bands lie within 1 px
+    of the drawn centre lines (light floor, so the tape is the darker side: dark on light)."""
+    from lanefollow.adaptive import POLARITY
+
+    left, right = (20.0, 119.0, 64.0, 56.0), (140.0, 119.0, 96.0, 56.0)
+    for colour in ((40, 60, 210), (200, 90, 40)):
+        img = _floor(level=200)
+        for x1, y1, x2, y2 in (left, right):
+            cv2.line(img, (int(x1 * 16), int(y1 * 16)), (int(x2 * 16), int(y2 * 16)), colour, 4,
+                     cv2.LINE_AA, shift=4)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 75])
+        jpeg = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        det = AdaptiveDetector(load_config("auto"))
+        det.detect(jpeg)
+        lb, rb = det._trace(jpeg, "dark_grey", None)
+        assert lb is not None and rb is not None, colour
+        assert mapd(left, lb.segment) < 1.0 and mapd(right, rb.segment) < 1.0, colour
+    assert POLARITY["dark_grey"] == "dark on light"
+
+
+def test_a_side_is_filled_only_when_the_methods_agree():
+    """adaptive.FILL_AGREE: a side the chosen method misses comes from the other method only
+    when the two agreed on most sides both found in the run (one standard error counted against
+    them), never when they found the same marking."""
+    from lanefollow.boundaries import LaneBoundaries
+
+    det = AdaptiveDetector(load_config("auto"))
+    det.detect(_floor())
+    for both, agree, trusted in ((32, 10, False), (53, 35, False), (4, 4, False), (14, 12, True)):
+        det.n_both, det.n_agree = both, agree
+        assert det.fill_trusted() is trusted, (both, agree)
+    got = LaneBoundaries((20.0, 119.0, 60.0, 60.0), None, 0.4, "one side")
+    other = LaneBoundaries((20.5, 119.0, 60.5, 60.0), (140.0, 119.0, 100.0, 60.0), 0.8, "both")
+    det.n_both, det.n_agree = 14, 12
+    out = det._fill(got, other)
+    assert out.left == got.left and out.right == other.right and "filled" in out.reason
+    det.n_both, det.n_agree = 32, 10
+    assert det._fill(got, other) is got
+    det.n_both, det.n_agree = 14, 12
+    same = LaneBoundaries(None, (20.5, 119.0, 60.5, 60.0), 0.5, "same marking")
+    assert det._fill(got, same) is got
