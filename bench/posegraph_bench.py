@@ -32,6 +32,29 @@ pass's first solve stopping once the set of gated loops settles (7 instead of 9 
 the second solve converges anyway), residuals from the factors' own errors, building without
 per-edge conversions, poses read by extractPose3.
 
+Third session (2026-12-18), laps 5000, what was tried for fewer or cheaper iterations:
+- Instruction counts (callgrind, deterministic; the machine stayed at load 5-15, where CPU
+  seconds move by +-30 % between solves): one optimise() 7.60e9 instructions, 7.52e9 (-1 %)
+  with the ordering computed once per solve and passed with setOrdering (tried in d957ea8,
+  reverted: GTSAM's optimisers already compute it once per optimiser, and the second pass was
+  already ordered for its own graph, so it saved nothing real). ~28 % of the instructions are
+  Eigen's dense kernels in the elimination, ~20 % memset/malloc/free inside GTSAM's
+  elimination: the per-iteration cost is GTSAM's. Iterations unchanged: 7 + 3 = 10.
+- Per iteration (load ~1.4): linearise 0.010 s, METIS 0.020 s (once per optimiser), elimination
+  0.065 s with the 90 wrong loops (0.039 s without: they join far parts of the graph), back
+  substitution 0.008, error 0.005.
+- Rotation initialisation by chordal relaxation (gtsam.InitializePose3) before LM: with the
+  wrong loops in the graph it is ruined (median rotation error 89 deg, the first pass then
+  needs 20 iterations); with the true loops only (an oracle) it saves 2 of the first pass's 7
+  iterations but costs 0.18 s itself: no gain. A robust chordal start would need an outlier
+  test on rotations alone, which the identity-rotation wrong loops between parallel stretches
+  pass.
+- Iterative linear solvers (GaussNewtonParams ITERATIVE): subgraph preconditioner 21.8 s and
+  block-Jacobi PCG 5.8 s for 7 iterations against 0.67 s direct, and a worse error.
+- METIS vs COLAMD vs natural: natural ordering 66 s per elimination (fill).
+So the 5 000-pose solve stays at GTSAM's floor: ~1.0 s CPU on the quiet machine (this session:
+1.44 s, 1.22-1.64, over 5 solves at load 7, bare LM 1.28, ratio 1.12, 0.94-1.20).
+
 Before (same day, load 15-37): laps 1000 0.40 / 0.09; laps 5000 2.68 / 1.18; laps 20000
 (3901+390) 31.0 / 24.9 (not rerun after the change); KITTI 00 0.82 / 0.41. ISAM2 fed vertex by
 vertex, 1000 poses: 4.35 s CPU (1224 updates).

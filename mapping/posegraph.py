@@ -485,11 +485,10 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
         raise MapError(f"unknown optimiser {method!r} (lm, gnc, isam2)")
     k = cfg.cauchy_k(_sim3_dim(g.sim3))
     loops = g.loop_index
-    auto_ordering = cfg.lm_ordering == "auto"
-    if auto_ordering:
+    if cfg.lm_ordering == "auto":
         from dataclasses import replace
 
-        cfg = replace(cfg, lm_ordering=_auto_ordering(len(loops), len(g.ids)))
+        cfg = replace(cfg, lm_ordering="METIS" if len(loops) >= 0.1 * len(g.ids) else "COLAMD")
     whiten = _whiteners(g, loops)
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -526,7 +525,7 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
         err0 = graph.error(initial)
         if cfg.reject_downweighted and kind in ("cauchy", "huber") and len(loops):
             values, iters, graph, rejected = _lm_rejecting(g, graph, initial, factors, whiten,
-                                                           kind, k, cfg, auto_ordering)
+                                                           kind, k, cfg)
             if rejected.any():
                 extra["rejected"] = rejected
         else:
@@ -551,55 +550,32 @@ def optimise(g: PoseGraph, cfg: MapConfig | None = None, method: str = "lm",
                            cpu_seconds=cpu, method=method, kernel=kind, extra=extra)
 
 
-def _lm_params(cfg: MapConfig, max_iterations: int | None = None, ordering=None):
+def _lm_params(cfg: MapConfig, max_iterations: int | None = None):
     gtsam = _gtsam()
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max(int(cfg.lm_max_iterations if max_iterations is None
                                     else max_iterations), 1))
     params.setRelativeErrorTol(cfg.lm_relative_error_tol)
-    if ordering is None:
-        params.setOrderingType(cfg.lm_ordering)
-    else:
-        params.setOrdering(ordering)
+    params.setOrderingType(cfg.lm_ordering)
     return params
 
 
-def _auto_ordering(n_loops: int, n_vertices: int) -> str:
-    """``MapConfig.lm_ordering`` "auto": METIS for loop-dense graphs, COLAMD for chain-like ones."""
-    return "METIS" if n_loops >= 0.1 * n_vertices else "COLAMD"
-
-
-def elimination_ordering(graph, kind: str):
-    """The elimination ordering of ``graph`` ("COLAMD" or "METIS"), computed once: given only
-    the ordering type, GTSAM's optimisers compute it again at every iteration (METIS ~0.02 s of
-    the ~0.1 s of a Gauss-Newton iteration on the laps-5000 bench graph). Valid for any graph
-    over the same variables, e.g. the rejection pass's graph without the gated loops."""
-    gtsam = _gtsam()
-    if kind == "METIS":
-        return gtsam.Ordering.MetisNonlinearFactorGraph(graph)
-    return gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
-
-
-def _lm(graph, initial, cfg: MapConfig, max_iterations: int | None = None, stop=None,
-        ordering=None):
+def _lm(graph, initial, cfg: MapConfig, max_iterations: int | None = None, stop=None):
     """Minimise ``graph`` from ``initial``: (values, iterations).
 
     With ``cfg.lm_gauss_newton_steps``, Gauss-Newton steps while each lowers the error (what LM
     does anyway once its damping has fallen to ~0, without building the damped system: 15-20 %
     less per iteration at 5 000 poses), and GTSAM's Levenberg-Marquardt from the last good values
     as soon as a step raises it. ``stop(values, error_before, error_after)`` may end the solve
-    early after any iteration. ``ordering``: an elimination ordering of the graph's variables
-    (:func:`elimination_ordering` of ``cfg.lm_ordering`` when None)."""
+    early after any iteration."""
     gtsam = _gtsam()
     budget = cfg.lm_max_iterations if max_iterations is None else int(max_iterations)
     values, done = initial, 0
-    if ordering is None:
-        ordering = elimination_ordering(graph, cfg.lm_ordering)
     if cfg.lm_gauss_newton_steps:
         q = gtsam.GaussNewtonParams()
         q.setMaxIterations(max(budget, 1))
         q.setRelativeErrorTol(cfg.lm_relative_error_tol)
-        q.setOrdering(ordering)
+        q.setOrderingType(cfg.lm_ordering)
         opt = gtsam.GaussNewtonOptimizer(graph, initial, q)
         err = opt.error()
         while done < budget:
@@ -618,10 +594,9 @@ def _lm(graph, initial, cfg: MapConfig, max_iterations: int | None = None, stop=
             err = new
         else:
             return gtsam.Values(opt.values()), done
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values,
-                                            _lm_params(cfg, budget - done, ordering))
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _lm_params(cfg, budget - done))
     err = opt.error()
-    params = _lm_params(cfg, ordering=ordering)
+    params = _lm_params(cfg)
     while opt.iterations() < budget - done:
         opt.iterate()
         new = opt.error()
@@ -655,26 +630,21 @@ class _GateSettled:
 
 
 def _lm_rejecting(g: PoseGraph, graph, initial, factors: list, whiten: np.ndarray, kind: str,
-                  k: float, cfg: MapConfig, auto_ordering: bool = False):
+                  k: float, cfg: MapConfig):
     """Robust solve, then without the loops the kernel left outside their gate, a second solve
     from there.
 
     The first solve only has to tell which loops fall outside their gate, so it stops as soon as
     :class:`_GateSettled` says that set has settled (or at convergence). The second, on the graph
     without those loops, runs to convergence from where the first stopped: the answer is the
-    converged solution of the final graph either way. The second solve orders the elimination
-    for its own graph (``auto_ordering``: the "auto" rule on its loop count): wrong loops join
-    far parts of the graph, so without them there is less fill (laps-5000 bench graph, 90 wrong
-    loops of 991: elimination 0.039 s instead of 0.065 s per iteration)."""
+    converged solution of the final graph either way."""
     gtsam = _gtsam()
     rule = _GateSettled(factors, whiten, kind, k, cfg)
-    ordering = elimination_ordering(graph, cfg.lm_ordering)
-    values, iters = _lm(graph, initial, cfg, stop=rule, ordering=ordering)
+    values, iters = _lm(graph, initial, cfg, stop=rule)
     bad = rule.outside(values)
     if not bad.any():
         if iters < cfg.lm_max_iterations:      # stopped by the rule's first check? converge
-            values, it2 = _lm(graph, values, cfg, cfg.lm_max_iterations - iters,
-                              ordering=ordering)
+            values, it2 = _lm(graph, values, cfg, cfg.lm_max_iterations - iters)
             iters += it2
         return values, iters, graph, bad
     drop = {int(e) + 1 for e in g.loop_index[bad]}
@@ -682,8 +652,7 @@ def _lm_rejecting(g: PoseGraph, graph, initial, factors: list, whiten: np.ndarra
     for n in range(graph.size()):
         if n not in drop:
             kept.push_back(graph.at(n))
-    kind2 = _auto_ordering(int((~bad).sum()), len(g.ids)) if auto_ordering else cfg.lm_ordering
-    values, it2 = _lm(kept, values, cfg, ordering=elimination_ordering(kept, kind2))
+    values, it2 = _lm(kept, values, cfg)
     return values, iters + it2, kept, bad
 
 
