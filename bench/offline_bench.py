@@ -37,6 +37,35 @@ CPU, but kitti06 ends at 0.229 m (VO 0.060: the BA makes it worse), s22 loses th
 0.041 / 0.033 / 0.063 %. SIFT with detect_scale 0.5 on the renders: s21 76 ms/frame (0.042 %),
 s23 90 (more keyframes: 444 vs 245). On kitti06 ``ba_every=2``, ``refine_matches=False``,
 ``ba_iterations=3``, ``kf_max_gap=30`` all leave the VO at 79-86 ms/frame CPU.
+
+Third session (2026-12-18, the speed target), kitti06 0-50, VO defaults. Where the time goes,
+per frame (CPU at load ~3, per-thread): SIFT extraction 73-76 ms in the two read-ahead workers,
+tracking 21 ms on the main thread, BA thread + frame reader ~20, loops 3, global BA 12-13 (LM
+passes of 3 + 2 iterations at ~0.08 s each over 13 800 projection factors; the second pass
+lowers the error by 2e-4 only). The VO stage's wall time is already about its CPU / 2 (62 ms
+wall for 115-120 ms CPU at load 3): both cores are busy, so deeper read-ahead or more workers
+cannot gain; the lever is CPU, i.e. the front end, and every front-end change reshuffles the
+kitti06 result. That figure is one lottery ticket: the defaults' 0.0232 m becomes 0.0333 /
+0.0269 m at a detect width of 630 / 650 px instead of 640 (``--set vo.detect_scale=0.51387``
+/ ``0.53018``), and over ``--frames S:51``, S = 0, 2, 4 x those three widths the offline ATE
+is 0.019-0.040 m, median 0.023 (4 of 9 above 0.024).
+
+A cheaper front end for --offline, ``--set map.offline_n_features=700 --set
+map.offline_detect_width=552`` (SIFT pool 1750 at 0.45 scale on KITTI, 0.65 on the 848 px
+renders; MapConfig, off by default): CPU 0.64-0.73x the defaults' (4 alternating pairs in one
+process, load ~11: 93-101 vs 134-157 ms/frame; quiet-machine wall not measured: the machine
+stayed at load 8-15). Renders (one run each, load 8-14): s21 0.035 %, s22 0.035 %, s23
+0.010 %, s24 0.027 %, s26 0.015 % of the path (<= 0.1 %: met), revisits 235/241, 196/201,
+162/162, 128/128, 126/126, 0 false. kitti06: 0-50 0.026 m (misses 0.024), and over the same
+S x width grid (540/552/565 px) 0.016-0.042 m, median 0.033: worse than the defaults there,
+so not the default. (At exactly 0.45 instead of 552/1226 = 0.45024, starts 0-4 gave
+0.016-0.021 m: one more sign of the chaos, not a setting.)
+
+Commands (the lead's figure and the cheaper front end):
+
+    .venv/bin/python bench/offline_bench.py --only kitti06 --repeat 3
+    .venv/bin/python bench/offline_bench.py --only kitti06 --repeat 3 \
+        --set map.offline_n_features=700 --set map.offline_detect_width=552
 """
 
 from __future__ import annotations
