@@ -59,7 +59,10 @@ stayed at load 8-15). Renders (one run each, load 8-14): s21 0.035 %, s22 0.035 
 162/162, 128/128, 126/126, 0 false. kitti06: 0-50 0.026 m (misses 0.024), and over the same
 S x width grid (540/552/565 px) 0.016-0.042 m, median 0.033: worse than the defaults there,
 so not the default. (At exactly 0.45 instead of 552/1226 = 0.45024, starts 0-4 gave
-0.016-0.021 m: one more sign of the chaos, not a setting.)
+0.016-0.021 m: one more sign of the chaos, not a setting.) The smaller image alone (1000
+features, 540/552/565 px, same S grid): 0.023-0.059 m, median 0.027. So on kitti06 a smaller
+SIFT image costs accuracy beyond the chaos (medians 0.023 / 0.027 / 0.033 m for 640 px /
+552 px / 552 px with 700 features), and the speed target is not met with the ATE target.
 
 Commands (the lead's figure and the cheaper front end):
 

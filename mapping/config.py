@@ -117,7 +117,8 @@ class MapConfig:
     # defaults (kitti06, 4 alternating pairs), renders 0.010-0.035 % of the path (<= 0.1 %);
     # but on kitti06 worse: --frames S:51 for S = 0, 2, 4 x detect width -12/0/+13 px, offline
     # Sim(3) ATE median 0.033 m (0.016-0.042) against the defaults' 0.023 m (0.019-0.040,
-    # widths 630/640/650), and 0-50 itself 0.026 m (issue: 0.024). Hence off by default.
+    # widths 630/640/650), and 0-50 itself 0.026 m (issue: 0.024); 1000 features at 552 px
+    # median 0.027 m. Hence off by default.
     offline_n_features: int | None = None
     offline_detect_width: int | None = None
 
