@@ -158,6 +158,14 @@ class LaneConfig:
     # --- steering (seed Part 2, Eq. 1) --------------------------------------------------------
     steer_method: str = "intercept"     # intercept | vanishing
     missing_boundary: str = "width"     # width (exact) | sum (theta1+theta2 const) | extreme (seed)
+    vanishing_one_boundary: str = "extreme"   # steer_method vanishing with one boundary: the
+    #                                     missing one is the image's extreme column (seed), or
+    #                                     "horizon": heading to where the seen one meets the
+    #                                     run's vanishing row (median of the last 50 frames with
+    #                                     both). Measured with the default (issue 13): granite
+    #                                     tubs 10/35/34 0.798/0.752/0.759 -> 0.814/0.758/0.775,
+    #                                     SigsFig 0.980 -> 0.977 (-2 of 596 frames), so not the
+    #                                     default
     angle_sum_source: str = "learn"     # geometry | learn (running mean over 2-boundary frames)
     angle_sum_deg: float = 0.0          # 0 = compute from the camera geometry
     s_max_deg: float = 30.0             # steer = angle difference / s_max, clipped to [-1, 1]
@@ -198,6 +206,7 @@ class LaneConfig:
                    "hough": ("standard", "probabilistic"),
                    "steer_method": ("intercept", "vanishing"),
                    "missing_boundary": ("width", "sum", "extreme"),
+                   "vanishing_one_boundary": ("extreme", "horizon"),
                    "angle_sum_source": ("geometry", "learn"),
                    "both_sides_rule": ("right", "left", "larger", "cancel"),
                    "ros_inner_left": ("left", "right", "top", "bottom"),

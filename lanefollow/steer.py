@@ -29,10 +29,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from lanefollow.boundaries import LaneBoundaries
 from lanefollow.config import LaneConfig
 from lanefollow.geometry import lane_lines, missing_angle_from_width
 from lanefollow.lines import Segment, line_intersection, segment_y_at
+
+VP_ROWS = 50        # vanishing_one_boundary "horizon": the median vanishing row of this many
+#                     last two-boundary frames ...
+VP_MIN = 5          # ... once this many were seen (before: the image's extreme column)
 
 
 @dataclass(frozen=True)
@@ -116,11 +122,22 @@ def intercept_angle_steer(b: LaneBoundaries, width: int, height: int, s_max_deg:
 
 
 def vanishing_point_steer(b: LaneBoundaries, width: int, height: int, s_max_deg: float,
-                          ) -> tuple[float | None, str]:
+                          horizon_row: float | None = None) -> tuple[float | None, str]:
     """(steer or None, reason): heading towards the boundaries' intersection (seed Part 1, Eq. 1
-    and 2); a missing boundary is replaced by the image's extreme column on its side."""
+    and 2); a missing boundary is replaced by the image's extreme column on its side, or, given
+    ``horizon_row`` (the run's vanishing row), the heading is towards where the one boundary
+    meets that row."""
     if b.left is None and b.right is None:
         return None, "no boundary"
+    if b.count == 1 and horizon_row is not None:
+        seg = b.left if b.left is not None else b.right
+        assert seg is not None
+        x1, y1, x2, y2 = seg
+        if abs(y1 - y2) > 1e-9 and horizon_row < height - 1.0:
+            xv = x1 + (horizon_row - y1) * (x2 - x1) / (y2 - y1)
+            theta = math.degrees(math.atan2(xv - (width - 1) / 2.0, height - 1.0 - horizon_row))
+            return _clip(theta / s_max_deg), (f"one boundary to the run's horizon (row "
+                                              f"{horizon_row:.0f}): heading {theta:.1f} deg")
     left = b.left if b.left is not None else (0.0, height - 1.0, 0.0, 0.0)
     right = b.right if b.right is not None else (width - 1.0, height - 1.0, width - 1.0, 0.0)
     vp = line_intersection(left, right)
@@ -149,11 +166,27 @@ class SteerEstimator:
             except ValueError:
                 self.angle_sum = None
         self._n = 10 if self.angle_sum is not None else 0  # the prior counts as 10 frames
+        self._vp_rows: list[float] = []   # vanishing rows of the last two-boundary frames
+
+    def _vp_row(self, b: LaneBoundaries) -> float | None:
+        """The run's horizon for a frame with one boundary: the median vanishing row of the
+        last VP_ROWS frames with both (None before VP_MIN of them)."""
+        if self.cfg.vanishing_one_boundary != "horizon":
+            return None
+        if b.left is not None and b.right is not None:
+            vp = line_intersection(b.left, b.right)
+            if vp is not None and vp[1] < min(b.left[1], b.right[1]):
+                self._vp_rows.append(float(vp[1]))
+                del self._vp_rows[:-VP_ROWS]
+            return None
+        if len(self._vp_rows) < VP_MIN:
+            return None
+        return float(np.median(self._vp_rows))
 
     def __call__(self, b: LaneBoundaries, width: int, height: int) -> tuple[float | None, str]:
         cfg = self.cfg
         if cfg.steer_method == "vanishing":
-            v, why = vanishing_point_steer(b, width, height, cfg.s_max_deg)
+            v, why = vanishing_point_steer(b, width, height, cfg.s_max_deg, self._vp_row(b))
         else:
             if cfg.angle_sum_source == "learn" and b.count == 2:
                 t1, t2 = intercept_angles(b, width, height)

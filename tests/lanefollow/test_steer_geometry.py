@@ -84,3 +84,26 @@ def test_estimator_learns_sum_and_detector_on_exact_geometry():
         exact = intercept_angle_steer(_b(offset), W, H, CFG.s_max_deg)[0]
         assert v == pytest.approx(exact, abs=0.05)
     assert est.angle_sum == pytest.approx(geometric_angle_sum(CFG), rel=0.1)
+
+
+def test_vanishing_steer_with_one_boundary_to_the_runs_horizon():
+    """``vanishing_one_boundary = "horizon"``: after VP_MIN frames with both boundaries, a frame
+    with one is steered towards where it meets their vanishing row, which on exact geometry is
+    the two-boundary heading (the seed's extreme-column rule steers off to the other side)."""
+    from dataclasses import replace
+
+    from lanefollow.steer import VP_MIN
+
+    cfg = replace(CFG, steer_method="vanishing", vanishing_one_boundary="horizon")
+    est = SteerEstimator(cfg)
+    seed_rule = SteerEstimator(replace(cfg, vanishing_one_boundary="extreme"))
+    for _ in range(VP_MIN):
+        est(_b(0.0, yaw=4.0), W, H)
+    both, _ = est(_b(0.0, yaw=4.0), W, H)
+    assert both < -0.05
+    for one in (LaneBoundaries(_b(0.0, yaw=4.0).left, None),
+                LaneBoundaries(None, _b(0.0, yaw=4.0).right)):
+        got, why = est(one, W, H)
+        assert got == pytest.approx(both, abs=0.02) and "horizon" in why
+        ext, _ = seed_rule(one, W, H)
+        assert abs(ext - both) > 0.1
