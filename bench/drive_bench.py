@@ -18,27 +18,56 @@ Two parts, both on the simulated kart with the production controller on a virtua
     .venv/bin/python bench/drive_bench.py random --runs 50 --seconds 6 --blind-at 0.3
 
 Measured 2026-12-18 (2 cores shared with other sessions; the load beside each figure). Target
-p99 <= 20 ms and 0 dropped ticks: NOT met.
+p99 <= 20 ms and 0 dropped ticks: NOT shown on this machine (wall latency at load 7-9 is mostly
+waiting for a core); the CPU figures are the load-robust ones.
+
+Third session: the controller's detection follows the previous frame's lines
+(``LaneDetector(prior_first=True)``, ``LanePipeline``'s default): one marking fit per side while
+a boundary is followed, the Hough/candidate search only for a side whose followed fit is not
+complete, and no Canny/Hough at all in a frame where both sides are followed
+(lanefollow.boundaries). ``--search-every-frame`` runs the old way.
+
+* ``latency --minutes 0.5`` back to back (prior_first / search every frame / prior_first, load
+  6.8-7.9): main-thread CPU p50 10.8 / 18.0 / 10.8 ms, p99 21.2 / 46.2 / 19.2 ms; all the
+  pipeline's threads p50 15.4 / 24.1 / 15.9 ms, p99 35.7 / 53.2 / 31.3 ms; ticks whose CPU
+  alone exceeds the period 19 / 115 / 6; wall latency p50 33.2 / 42.2 / 31.1 ms, p99 85.4 /
+  106.8 / 65.4 ms, dropped 447 / 615 / 348 (CPU waiting at this load); MAE 0.81 / 0.88 / 0.81
+  cm, 0 off-track events, controller overhead 0.7 ms.
+* ``latency --minutes 1`` (1 801 ticks, load 7.8-9.0): main-thread CPU p50 10.6 / p99 19.3 ms,
+  all threads p50 15.0 / p99 29.1 ms, 10 ticks whose CPU alone exceeds the period; wall latency
+  p50 30.8 / p99 59.7 ms, 639 dropped; 1 lap, MAE 0.887 cm, 0 off-track events.
+* ``random --runs 10 --seconds 6 --blind-at 0.3`` (load 7-9): 0 off-track events, max
+  deviation 35.9 cm, late MAE median 0.935 cm, off-track acted while blind in 2 runs, 0 halted
+  (the same summary as before prior_first).
+* 601 captured closed-loop ticks replayed through the pipeline (same frames both ways): marking
+  fits per tick p99 9 -> 2, max 12 -> 6 (6 in 1 tick, 3 in 4); Hough in 6 of 601 ticks.
+* Where the time goes now (thread CPU per tick at load ~12, 300 ticks): pre-processing 2.9 ms
+  (CLAHE 1.0, top-hat 0.7 of it: fixed costs, no cheaper equal op found; the separable top-hat
+  is identical but slower), two marking fits 4.5 ms each (profiles 0.6, ridge/step centres 1.6,
+  straight-part trim 0.8, robust line 0.5: numpy call overhead, not pixels, so fewer profiles
+  or a coarse pre-fit would not be cheaper), side camera in the worker thread.
+* Not kept: a frame fit budget (at most 4 or 6 fits once a prior exists) lost F1 on the 10 fps
+  rendered recordings (budget 4: cw-zigzag 0.9922 -> 0.9701, circuit 0.8883 -> 0.7504); an rms
+  pre-check after the first pass (successful fits reach first-pass rms up to 21 px in bends,
+  failing ones go down to 1.6 px: no separating threshold); detecting at a reduced width
+  (adaptive.ScaledDetector at 640 / 424 px: CPU p50 14.5 / 23.5 ms against 16.4 at 848, more
+  failing fits).
+* Closed loop with prior_first (seed 1): full laps ccw MAE 0.913 cm (max 2.32), cw 0.983 cm
+  (max 2.45), 0 off-track events (documented before: 0.952 / 0.981); 12 % lap from 30 cm:
+  intercept 7.857 cm, vanishing 18.596 cm (before 7.867 / 18.616).
+* Detection, kart preset, rendered recordings as sequences (search every frame -> prior_first):
+  F1 ccw-edge 0.9921 -> 0.9921, cw-zigzag 0.9902 -> 0.9922, circuit 0.8641 -> 0.8883; MAPD
+  0.681 -> 0.707, 0.657 -> 0.687, 0.815 -> 0.817 px (tests/lanefollow/test_speed_equivalence.py).
+
+Second session (before prior_first):
 
 * ``latency --minutes 10`` (18 001 ticks, load 6-8 throughout): latency p50 27.3 ms, p99 81.4
   ms, 5 581 ticks over 33 ms; pipeline CPU (main thread) p50 13.4 / p99 35.3 ms, all its threads
   p50 18.1 / p99 44.9 ms, 800 ticks (4.4 %) whose CPU alone exceeds the period; 12 laps, MAE
   0.905 cm, 0 off-track events; controller overhead 0.55 ms.
-* ``latency --minutes 0.5`` (901 ticks), before/after this session's ridge fit and side-camera
-  changes, run back to back: before (ridge 543b648^, sequential side reads) p50 29.2 / 30.2 ms,
-  p99 94.4 / 87.9 ms, dropped 317 / 341 (load 3.9-5.7 / 6.5-6.6; CPU p50 24.3 / 21.8 ms, p99
-  69.5 / 54.0 ms); after, side reads in the worker thread: p50 15.8 / 18.6, p99 35.3 / 55.4,
-  dropped 16 / 78 (load 3.0-3.1 / 5.9-6.4); after, ``--sequential``: p50 20.2 / 14.8, p99 50.5 /
-  32.6, dropped 55 / 9 (load 3.0-3.9 / 6.3-6.7). The worker thread gives no gain beyond the
-  run-to-run spread on this shared machine; the ridge fit (about 1.6x less CPU per fit, and
-  walks that turned back on flat edges stopped) and the side-camera alternation do.
-* Where the time goes now (thread CPU, mean per tick over 601 captured ticks, load 8): centre
-  marking fits 7.6 ms (2.6 fits per tick; the p99 ticks run 8-12 fits of ~2.3 ms each: up to
-  ``max_fits`` failing candidate lines per side in lanefollow.boundaries), centre
-  pre-processing 2.7 ms and Hough 2.1 ms (lanefollow.preprocess / lines), side cameras 2.7 ms.
-* ``random --runs 10 --seconds 6 --blind-at 0.3`` before / after: 0 / 0 off-track events, max
-  deviation 35.9 / 35.9 cm, late MAE median 1.085 / 0.935 cm, off-track acted while blind in 2 /
-  2 runs, 0 halted (load ~9).
+* ``random --runs 10 --seconds 6 --blind-at 0.3`` before / after that session's changes: 0 / 0
+  off-track events, max deviation 35.9 / 35.9 cm, late MAE median 1.085 / 0.935 cm, off-track
+  acted while blind in 2 / 2 runs, 0 halted (load ~9).
 """
 
 from __future__ import annotations
