@@ -356,8 +356,11 @@ class AdaptiveDetector:
     base settings from the first frame's size, then chooses the marking channel and polarity
     per run (scored on the frames, re-checked every ``RECHECK`` frames)."""
 
-    def __init__(self, cfg: LaneConfig) -> None:
+    def __init__(self, cfg: LaneConfig, prior_first: bool = False) -> None:
         self.cfg_in = cfg
+        # the larger cameras' detectors follow the previous frame's lines first (LaneDetector's
+        # prior_first, the controller's choice); the wide profile's methods do not have it
+        self.prior_first = prior_first
         self.cfg: LaneConfig | None = None
         self.profile = ""
         self.channels = {"left": "white", "right": "white"}
@@ -455,7 +458,7 @@ class AdaptiveDetector:
                 # profile chosen stays, at the new size
                 self._trial = {k: (_replace(a, width=w, height=h), _replace(b, width=w, height=h))
                                for k, (a, b) in self._trial.items()}
-                self._dets = {k: ScaledDetector(v[0], NOMINAL_WIDTH[k])
+                self._dets = {k: ScaledDetector(v[0], NOMINAL_WIDTH[k], self.prior_first)
                               for k, v in self._trial.items()}
                 self.cfg = self._trial[self.profile][1]
             else:
@@ -475,7 +478,7 @@ class AdaptiveDetector:
                                 height=h, check_size=False)
                 self._trial = {"kart": (_replace(self.cfg, auto=False), self.cfg),
                                "road": (road, road)}
-                self._dets = {k: ScaledDetector(v[0], NOMINAL_WIDTH[k])
+                self._dets = {k: ScaledDetector(v[0], NOMINAL_WIDTH[k], self.prior_first)
                               for k, v in self._trial.items()}
                 self._conf = {k: 0.0 for k in self._trial}
                 self._base = dict(self._trial)
@@ -609,7 +612,8 @@ class AdaptiveDetector:
         if changed:
             self._trial = trial
             for k in changed:
-                self._dets[k] = ScaledDetector(trial[k][0], NOMINAL_WIDTH[k])
+                self._dets[k] = ScaledDetector(trial[k][0], NOMINAL_WIDTH[k],
+                                               self.prior_first)
 
     def _traced(self, image: np.ndarray, prior: object | None, h: int) -> object:
         from lanefollow.boundaries import LaneBoundaries
@@ -666,7 +670,7 @@ class ScaledDetector:
     that width (INTER_AREA) with the segments mapped back (pixel centres kept); narrower frames
     are detected as they are."""
 
-    def __init__(self, cfg: LaneConfig, nominal: int) -> None:
+    def __init__(self, cfg: LaneConfig, nominal: int, prior_first: bool = False) -> None:
         from lanefollow.boundaries import LaneDetector
 
         self.cfg = cfg
@@ -675,7 +679,7 @@ class ScaledDetector:
         if cfg.width > self.nominal:
             self.f = self.nominal / cfg.width
             cfg = _replace(cfg, width=self.nominal, height=max(1, round(cfg.height * self.f)))
-        self.det = LaneDetector(cfg)
+        self.det = LaneDetector(cfg, prior_first=prior_first)
 
     def _map(self, seg: Segment | None, f: float) -> Segment | None:
         if seg is None:

@@ -229,3 +229,14 @@ def test_a_side_is_filled_only_when_the_methods_agree():
     det.n_both, det.n_agree = 14, 12
     same = LaneBoundaries(None, (20.5, 119.0, 60.5, 60.0), 0.5, "same marking")
     assert det._fill(got, same) is got
+
+
+def test_prior_first_reaches_the_larger_cameras_detectors():
+    """``AdaptiveDetector(cfg, prior_first=True)`` (for LanePipeline's prior_first with the
+    default preset): every trial profile's detector follows the previous frame's lines first;
+    without it none does."""
+    img = render_lane_image(LaneConfig(), 5.0, 0.0, noise=3, seed=3)
+    for flag in (True, False):
+        det = AdaptiveDetector(load_config("auto"), prior_first=flag)
+        det.detect(img)
+        assert det._dets and all(d.det.prior_first is flag for d in det._dets.values())
