@@ -83,6 +83,11 @@ class VOConfig:
     # ---- map, PnP, keyframes ------------------------------------------------------------------
     # After PnP, the window's map points are projected and matched within this radius (0 = off).
     search_radius_px: float = 10.0
+    # ... the points of this many last keyframes (at least ba_window, 3): the local map. 20
+    # instead of 7 (with recover_min_points 8): six clips through s29's hedge bend, scale
+    # after/before mean |log| 0.32 -> 0.14 (30 keyframes: 0.49), but the whole s29 run 2.155 ->
+    # 3.48 % of the path, so 7 (notes/helpers/vo_spreads.md).
+    local_map_keyframes: int = 7
     # That search may also take features matched to the keyframe without a map point: an older
     # map point whose track broke is then linked (kept, with one more observation) instead of
     # triangulated again as a duplicate, if it reprojects onto the keyframe's feature as well.
@@ -144,6 +149,16 @@ class VOConfig:
     # on the kitti06 drop protocol (bench/vo_drop_bench.py, 30 runs): 7 runs change, 4 better
     # 3 worse, ratio to the all-frames median 1.35 -> 1.33 (spread 0.09): no gain shown, so off.
     recover_scale_from_map: bool = False
+    # That recovered pose (and a rotation-only one) can be refined on the keyframe's map points
+    # among the correspondences, too few for PnP, together with the epipolar terms of the
+    # relative-pose inliers (``vo.pose.refine_pose_two_view``), if at least this many map points
+    # agree (0 = off). Issue 9's s29 two-lap render (circuit ccw zigzag, 30 frames/s) has its
+    # scale jumps at a bend facing a hedge, where the essential-matrix poses were 0.21-0.29 deg
+    # off in rotation (0.01-0.06 elsewhere); over six clips through that bend the scale
+    # after/before moved from mean |log| 0.32 to 0.27, but the whole two-lap run got worse
+    # (2.155 -> 3.99 % of the path: its scale also drifts where every frame becomes a keyframe,
+    # without any recovery), so off (notes/helpers/vo_spreads.md).
+    recover_min_points: int = 0
     # The restarted map's scale: its first baseline is the distance covered at the speed before
     # the loss. Else the old map's median depth is given to the new scene (issue 9: a circuit
     # run's new map came back 3x off where a near hedge replaced a far view). Measured on 20-frame
@@ -207,7 +222,8 @@ class VOConfig:
                     "orb_fast_threshold": 1, "min_inliers": 5,
                     "min_pnp_points": 4, "pnp_iterations": 1, "kf_min_points": 0,
                     "kf_max_gap": 1, "kf_critical_points": 0, "ba_iterations": 1, "ba_every": 1,
-                    "ground_min_points": 3, "max_lost": 0}
+                    "ground_min_points": 3, "max_lost": 0,
+                    "recover_min_points": 0, "local_map_keyframes": 0}
         for name, lo in at_least.items():
             if getattr(self, name) < lo:
                 bad(f"{name} must be at least {lo}, got {getattr(self, name)}")

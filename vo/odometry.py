@@ -34,6 +34,7 @@ from vo.pose import (
     inv_T,
     make_T,
     refine_pose,
+    refine_pose_two_view,
     relative_pose,
     rotation_parallax,
     scaled_motion,
@@ -232,7 +233,7 @@ class MonocularVO:
         Returns the refined pose and the number of inlier map points.
         """
         cfg = self.cfg
-        ids = self.window_ids(max(cfg.ba_window, 3))
+        ids = self.window_ids(max(cfg.ba_window, 3, cfg.local_map_keyframes))
         cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
         cand = cand[self.map.valid(cand)]
         cand = np.setdiff1d(cand, pids_in)
@@ -353,7 +354,7 @@ class MonocularVO:
                 or len(self._last_T) < 2 or cfg.search_radius_px <= 0):
             return None
         pred = self._predict(frame)
-        ids = self.window_ids(max(cfg.ba_window, 3))
+        ids = self.window_ids(max(cfg.ba_window, 3, cfg.local_map_keyframes))
         cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
         cand = cand[self.map.valid(cand)]
         f, c = match_by_projection(pred, self.map.xyz[cand], self.map.desc[cand], ob.feats_u,
@@ -384,6 +385,7 @@ class MonocularVO:
             # (a zero step here would make the motion model, and with it the scale, collapse)
             T = make_T(rel.R, (pred @ inv_T(kf.T_cw))[:3, 3]) @ kf.T_cw
             if len(ob.kf_i) >= 3 * cfg.min_inliers:
+                T = self._refine_recovered(T, ob, rel.inliers)
                 # the keyframe is still well in view: keep it (a keyframe from a pair without
                 # parallax triangulates nothing and starves the map)
                 self._remember(frame, T)
@@ -395,6 +397,7 @@ class MonocularVO:
             if dist is None:
                 dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
             T = make_T(rel.R, rel.t * dist) @ kf.T_cw
+        T = self._refine_recovered(T, ob, rel.inliers)
         self._remember(frame, T)
         new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), kf)
         if new is None:
@@ -403,6 +406,28 @@ class MonocularVO:
                   rel.kind)
         return FrameRecord(new.id, np.eye(4), ts, "keyframe", rel.n_inliers, ob.n_before,
                            ob.n_after)
+
+    def _refine_recovered(self, T: np.ndarray, ob: Observation,
+                          inliers: np.ndarray) -> np.ndarray:
+        """The recovered pose ``T`` refined on the keyframe's map points among the
+        correspondences (too few for PnP) together with the epipolar terms of the relative-pose
+        ``inliers`` (:func:`vo.pose.refine_pose_two_view`); ``T`` itself if too few agree or
+        ``recover_min_points`` is 0."""
+        cfg, kf = self.cfg, self.kf
+        if cfg.recover_min_points <= 0:
+            return T
+        pids = kf.pids[ob.kf_i]
+        has = self.map.valid(pids)
+        if has.sum() < cfg.recover_min_points:
+            return T
+        out = refine_pose_two_view(T, self.map.xyz[pids[has]], ob.p_cur[has], kf.T_cw,
+                                   kf.xy[ob.kf_i[inliers]], ob.p_cur[inliers], self.K,
+                                   cfg.pnp_threshold_px, cfg.recover_min_points)
+        if out is None:
+            return T
+        log.debug("frame %d: recovered pose refined on %d map points", len(self.records),
+                  int(out[1].sum()))
+        return out[0]
 
     def _baseline_from_structure(self, ob: Observation, rel) -> float | None:
         """Length of the keyframe-to-frame translation from the map: the essential-matrix

@@ -269,3 +269,69 @@ def refine_pose(T_cw: np.ndarray, X: np.ndarray, uv: np.ndarray, K: np.ndarray,
     T = make_T(cv2.Rodrigues(rvec)[0], tvec)
     e, z = reprojection_errors(T, X, uv, K)
     return T, (e < threshold) & (z > 0)
+
+
+def _signed_sampson_px(T_21: np.ndarray, x1: np.ndarray, x2: np.ndarray, f: float) -> np.ndarray:
+    """Signed Sampson distance (pixels at focal ``f``) of normalised points ``x1`` -> ``x2``
+    (N×3, z = 1) to the epipolar geometry of ``T_21``."""
+    t = T_21[:3, 3]
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    E = tx @ T_21[:3, :3]
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    num = np.einsum("ij,ij->i", x2, Ex1)
+    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+    return f * num / np.sqrt(np.maximum(den, 1e-300))
+
+
+def refine_pose_two_view(T_cw: np.ndarray, X: np.ndarray, uv: np.ndarray, T_ref_cw: np.ndarray,
+                         p_ref: np.ndarray, p_cur: np.ndarray, K: np.ndarray,
+                         threshold: float = 2.0, min_points: int = 6
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pose of a frame from a few map points and many 2D-2D matches to a reference view.
+
+    Minimises (Huber, in pixels) the reprojection errors of the map points ``X`` seen at
+    ``uv`` together with the Sampson distances of the matches ``p_ref`` (in the view
+    ``T_ref_cw``) -> ``p_cur``: the matches fix the rotation and the direction of motion, the
+    map points the length. For frames where PnP has too few points: a pose from the essential
+    matrix and a predicted step length puts a rotation error straight into the points
+    triangulated from it (and so into the scale of the map that follows).
+
+    Starts from ``T_cw``; returns the pose and the inlier mask over ``X`` (error below
+    ``threshold``), or ``None`` if fewer than ``min_points`` map points agree.
+    """
+    from scipy.optimize import least_squares
+
+    X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if len(X) < min_points:
+        return None
+    f = 0.5 * (K[0, 0] + K[1, 1])
+    x1 = bearings(p_ref, K)
+    x2 = bearings(p_cur, K)
+    x1 = x1 / x1[:, 2:]
+    x2 = x2 / x2[:, 2:]
+    T_rc = inv_T(T_ref_cw)
+
+    def pose(d: np.ndarray) -> np.ndarray:
+        return make_T(cv2.Rodrigues(d[:3].reshape(3, 1))[0], d[3:]) @ T_cw
+
+    def residuals(d: np.ndarray, use: np.ndarray, use_e: np.ndarray) -> np.ndarray:
+        T = pose(d)
+        pr, _ = project(T, X[use], K)
+        return np.concatenate(((pr - uv[use]).ravel(),
+                               _signed_sampson_px(T @ T_rc, x1[use_e], x2[use_e], f)))
+
+    use = np.ones(len(X), dtype=bool)
+    use_e = np.ones(len(x1), dtype=bool)
+    d = np.zeros(6)
+    for _ in range(2):
+        d = least_squares(residuals, d, args=(use, use_e), loss="huber", f_scale=threshold,
+                          x_scale="jac", max_nfev=50).x
+        T = pose(d)
+        e, z = reprojection_errors(T, X, uv, K)
+        use = (e < threshold) & (z > 0)
+        if use.sum() < min_points:
+            return None
+        use_e = np.abs(_signed_sampson_px(T @ T_rc, x1, x2, f)) < threshold
+    return pose(d), use
