@@ -5,7 +5,12 @@ Recordings are rendered once into the kartvo cache (``vo.demo.cache_dir()``; cen
 only, ~15-40 s CPU each at 10 frames/s).
 
     .venv/bin/python bench/vo_restart_bench.py [--only 0,3] [--variants sift+bf,orb+klt]
-        [--render-only] [--set KEY=VALUE] [--json OUT.json]
+        [--render-only] [--set KEY=VALUE] [--json OUT.json] [--segments FRAMES]
+
+``--segments 60`` also prints, per stretch of that many frames, the VO's step lengths against the
+ground truth's (after the run's Sim(3) scale: 1.0 = right), keyframes, filled frames and the
+median PnP inliers: where along the laps the scale moves (issue 9's s29: at a bend facing a
+hedge, on both laps, where every frame becomes a keyframe).
 
 Target (issue 9): median <= 0.5 %, worst <= 1 % of the path for each variant.
 """
@@ -68,7 +73,29 @@ class _Restarts(logging.Handler):
             self.n += 1
 
 
-def run_one(path: Path, variant: str, read_ahead: bool = True, **settings) -> dict:
+def segment_scales(gt: np.ndarray, est: np.ndarray, sim3_scale: float, kf_frames: np.ndarray,
+                   failed: list[int], inliers: list[int], seg: int) -> list[dict]:
+    """Per stretch of ``seg`` frames: estimated / true path length (after the Sim(3) scale),
+    keyframes, filled frames and median inliers."""
+    gt = gt[: len(est)]
+    lg = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
+    le = np.linalg.norm(np.diff(est[:, :3, 3], axis=0), axis=1) * sim3_scale
+    kf = np.zeros(len(gt), dtype=bool)
+    kf[kf_frames] = True
+    bad = np.zeros(len(gt), dtype=bool)
+    bad[list(failed)] = True
+    inl = np.asarray(inliers)
+    out = []
+    for a in range(0, len(gt) - 1, seg):
+        b = min(a + seg, len(gt) - 1)
+        out.append(dict(first=a, last=b, scale=float(le[a:b].sum() / max(lg[a:b].sum(), 1e-12)),
+                        keyframes=int(kf[a:b].sum()), filled=int(bad[a:b].sum()),
+                        median_inliers=float(np.median(inl[a:b]))))
+    return out
+
+
+def run_one(path: Path, variant: str, read_ahead: bool = True, segments: int = 0,
+            **settings) -> dict:
     src = open_source(path, cam="centre")
     features, matcher = variant.split("+")
     h = _Restarts()
@@ -84,11 +111,18 @@ def run_one(path: Path, variant: str, read_ahead: bool = True, **settings) -> di
         lg.removeHandler(h)
         lg.setLevel(old)
     gt = src.groundtruth
-    e = ate(gt, res.trajectory, "sim3").rmse
-    return dict(recording=path.name, variant=variant, frames=len(gt),
-                path_m=gt.path_length(), ate_m=e, ate_pct=100 * e / gt.path_length(),
-                restarts=h.n, filled=len(res.stats.failed), keyframes=res.stats.keyframes,
-                seconds=res.stats.seconds)
+    r = ate(gt, res.trajectory, "sim3")
+    e = r.rmse
+    out = dict(recording=path.name, variant=variant, frames=len(gt),
+               path_m=gt.path_length(), ate_m=e, ate_pct=100 * e / gt.path_length(),
+               restarts=h.n, filled=len(res.stats.failed), keyframes=res.stats.keyframes,
+               seconds=res.stats.seconds)
+    if segments:
+        kf_frames = np.array([k.frame for k in res.map.keyframes], dtype=int)
+        out["segments"] = segment_scales(gt.poses, res.trajectory.poses, r.alignment.scale,
+                                         kf_frames, res.stats.failed, res.stats.inliers,
+                                         segments)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a VOConfig setting (Python literal), e.g. max_lost=5")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--segments", type=int, default=0, metavar="FRAMES",
+                    help="also print the scale per stretch of FRAMES frames")
     a = ap.parse_args(argv)
     extra = {k: ast.literal_eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     sel = (range(len(RECORDINGS)) if not a.only
@@ -111,8 +147,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"rendered {path.name} ({time.perf_counter() - t0:.0f} s)", flush=True)
             continue
         for v in a.variants.split(","):
-            r = run_one(path, v, **extra)
+            r = run_one(path, v, segments=a.segments, **extra)
             rows.append(r)
+            for g in r.get("segments", []):
+                print(f"  frames {g['first']:5d}-{g['last']:5d} scale {g['scale']:.3f} "
+                      f"keyframes {g['keyframes']:3d} filled {g['filled']} "
+                      f"inliers {g['median_inliers']:.0f}")
             print(f"{r['recording']:48s} {v:8s} {r['frames']:5d} fr {r['path_m']:6.1f} m "
                   f"ATE {r['ate_pct']:.3f} % restarts {r['restarts']} filled {r['filled']}"
                   f" ({r['seconds']:.0f} s)", flush=True)
