@@ -126,7 +126,7 @@ class LaneDetector:
         if cfg.auto:  # preset "auto": lanefollow.adaptive resolves the settings per run
             from lanefollow.adaptive import AdaptiveDetector
 
-            self.adaptive = AdaptiveDetector(cfg)
+            self.adaptive = AdaptiveDetector(cfg, prior_first=prior_first)
 
     def detect(self, image: np.ndarray | None, prior: LaneBoundaries | None = None,
                ) -> LaneBoundaries:
