@@ -33,6 +33,9 @@ complete, and no Canny/Hough at all in a frame where both sides are followed
   alone exceeds the period 19 / 115 / 6; wall latency p50 33.2 / 42.2 / 31.1 ms, p99 85.4 /
   106.8 / 65.4 ms, dropped 447 / 615 / 348 (CPU waiting at this load); MAE 0.81 / 0.88 / 0.81
   cm, 0 off-track events, controller overhead 0.7 ms.
+* ``latency --minutes 0.5`` at 12:58 (load 6.2-6.5): wall latency p50 17.7 ms, p99 39.1 ms, 25
+  dropped; main-thread CPU p50 9.6 / p99 16.5 ms, all threads p50 13.5 / p99 25.3 ms, 0 ticks
+  whose CPU alone exceeds the period; MAE 0.81 cm, 0 off-track events.
 * ``latency --minutes 1`` (1 801 ticks, load 7.8-9.0): main-thread CPU p50 10.6 / p99 19.3 ms,
   all threads p50 15.0 / p99 29.1 ms, 10 ticks whose CPU alone exceeds the period; wall latency
   p50 30.8 / p99 59.7 ms, 639 dropped; 1 lap, MAE 0.887 cm, 0 off-track events.

@@ -21,6 +21,12 @@ default (``parallel=True``) they run in one worker thread beside it: their OpenC
 the GIL, so on two cores most of their time overlaps the centre's. The result is the same as
 reading them after the centre (the reads see the same settings: while the adaptive default has
 not resolved its settings they run afterwards, as before).
+
+The centre camera's detector follows the previous decision's tracked lines first
+(``prior_first=True``, the default; see :class:`lanefollow.boundaries.LaneDetector`): one marking
+fit per followed side and no Hough search while both boundaries are followed, which is what
+bounds a tick's work at 30 FPS (captured closed-loop ticks: fits per tick p99 9 -> 2). The
+offline evaluation (``LaneDetector`` alone) keeps the search on every frame.
 """
 
 from __future__ import annotations

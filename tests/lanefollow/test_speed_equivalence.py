@@ -45,7 +45,7 @@ def _run(rec, prior_first: bool, monkeypatch,
 def test_prior_first_keeps_the_figures_with_fewer_fits(eval_recordings, monkeypatch):
     """ccw-edge recording (254 frames, 10 fps, every bend): measured search F1 0.9921, MAPD
     0.681 px, marking fits per frame mean 2.94, p99 10; prior_first F1 0.9921, MAPD 0.707 px,
-    mean 2.24, p99 6 (the closed loop's 30 fps frames: p99 2)."""
+    mean 2.24, p99 6 (the closed loop's 30 fps frames: p99 2); 484 of the 508 sides followed."""
     rec = next(r for r in eval_recordings if "ccw-edge" in r.name)
     labels, _ = load_labels(rec / "groundtruth" / "lanes_centre.json")
     d0, f0, _, _ = _run(rec, False, monkeypatch)
@@ -61,7 +61,7 @@ def test_prior_first_keeps_the_figures_with_fewer_fits(eval_recordings, monkeypa
     assert np.percentile(f1, 99) <= 0.7 * np.percentile(f0, 99)   # measured 0.6
     followed = sum(r.count("followed the previous frame's line") for r in reasons)
     print(f"sides followed: {followed} of {2 * len(reasons)}")
-    assert followed >= 0.6 * 2 * len(reasons)
+    assert followed >= 0.9 * 2 * len(reasons)                # measured 0.953
     # with a prior the frame's fits are at most the search's
     assert f1[had_prior].max() <= f0.max()
 
