@@ -26,6 +26,10 @@ class BAProblem:
     pt: np.ndarray         # O observation -> point index
     uv: np.ndarray         # O×2 measured undistorted pixels
     centre_fixed: np.ndarray | None = None  # C bool: only the rotation varies (centre held)
+    # soft prior on the translation part of T_cw: C×3 values (NaN rows: no prior) and their
+    # standard deviation, in map units (a stand-in for what older keyframes knew)
+    prior_t: np.ndarray | None = None
+    prior_sigma: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -148,8 +152,21 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
     onehot[ci, np.arange(len(ci))] = 1.0
     eye3, eye6 = np.eye(3), np.eye(6)
     cfix = None if prob.centre_fixed is None else prob.centre_fixed[prob.cam]
+    pri = (None if prob.prior_t is None or prob.prior_sigma <= 0
+           else np.flatnonzero(~prob.fixed & np.isfinite(prob.prior_t).all(axis=1)
+                               & (np.ones(C, dtype=bool) if prob.centre_fixed is None
+                                  else ~prob.centre_fixed)))
+    if pri is not None and len(pri) == 0:
+        pri = None
+
+    def prior_cost(P: np.ndarray) -> float:
+        if pri is None:
+            return 0.0
+        d = (P[pri, :3, 3] - prob.prior_t[pri]) / prob.prior_sigma
+        return 0.5 * float(np.sum(d * d))
+
     r, Xc, z, R = _residuals(poses, points, prob, fx, fy, cx, cy)
-    cost0 = cost = _cost(r, huber_px)
+    cost0 = cost = _cost(r, huber_px) + prior_cost(poses)
     lam = 1e-3
     it = 0
     for _ in range(iterations):
@@ -169,6 +186,15 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
             for k in np.flatnonzero(prob.centre_fixed[var]):
                 U[k, 3:, 3:] += eye3                              # v stays 0
         gc = onehot_all @ g[:, :6]                                # nv×6
+        if pri is not None:
+            # t' = t - [t]x w + v under T <- exp(w, v) T: Jacobian [-[t]x, I] / sigma
+            for c in pri:
+                t = poses[c, :3, 3]
+                tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+                Jp = np.hstack((-tx, eye3)) / prob.prior_sigma
+                rp = (t - prob.prior_t[c]) / prob.prior_sigma
+                U[vidx[c]] += Jp.T @ Jp
+                gc[vidx[c]] -= Jp.T @ rp
         W = H[o, :6, 6:]                                          # camera-point blocks
         improved = small = False
         for _ in range(5):
@@ -198,7 +224,7 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
                 new_poses[c] = _se3_exp(dc6[k]) @ poses[c]
             new_points = points + dx
             r2, Xc2, z2, R2 = _residuals(new_poses, new_points, prob, fx, fy, cx, cy)
-            c2 = _cost(r2, huber_px)
+            c2 = _cost(r2, huber_px) + prior_cost(new_poses)
             if c2 < cost:
                 small = cost - c2 < rel_tol * cost
                 poses, points, r, Xc, z, R, cost = new_poses, new_points, r2, Xc2, z2, R2, c2
@@ -259,6 +285,22 @@ def build_window(keyframes: list, mapping, n_fixed: int = 1) -> WindowJob | None
     prob = BAProblem(np.stack([kf.T_cw for kf in keyframes]), fixed, mapping.xyz[uniq].copy(),
                      cam, pt, uv, centre)
     return WindowJob(list(keyframes), prob, uniq, row)
+
+
+def with_translation_prior(job: WindowJob, rel_sigma: float) -> WindowJob:
+    """``job`` with a soft prior holding each keyframe that earlier windows already adjusted
+    (all but the newest) near its current translation, with a standard deviation of
+    ``rel_sigma`` times the window's mean keyframe spacing: what the keyframes that left the
+    window saw is then not forgotten at once (an approximation of their marginalisation)."""
+    P = job.prob.poses
+    c = np.einsum("nji,nj->ni", P[:, :3, :3], -P[:, :3, 3])       # centres
+    spacing = float(np.mean(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+    if not spacing > 0:
+        return job
+    prior = P[:, :3, 3].copy()
+    prior[-1] = np.nan                                             # the newest: PnP pose only
+    prob = dataclasses.replace(job.prob, prior_t=prior, prior_sigma=rel_sigma * spacing)
+    return dataclasses.replace(job, prob=prob)
 
 
 def solve_window(job: WindowJob, K: np.ndarray, iterations: int = 6,

@@ -133,6 +133,10 @@ class VOConfig:
     # before the map is used, so the result is identical to solving in line.
     ba_async: bool = True
     ba_huber_px: float = 1.5
+    # Soft prior on the already-adjusted keyframes' translations in each window, standard
+    # deviation this fraction of the window's keyframe spacing (0 = off; ``vo.ba``
+    # ``with_translation_prior``): a stand-in for marginalising the keyframes that left it.
+    ba_prior_rel: float = 0.0
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).
     camera_height: float | None = None
@@ -235,7 +239,7 @@ class VOConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 bad(f"{name} must be positive, got {getattr(self, name)}")
-        non_negative = ("refine_fb_max_px", "klt_fb_max_px", "klt_epipolar_px",
+        non_negative = ("ba_prior_rel", "refine_fb_max_px", "klt_fb_max_px", "klt_epipolar_px",
                         "search_radius_px", "kf_min_parallax_deg", "tri_min_angle_deg",
                         "ba_rel_tol")
         for name in non_negative:

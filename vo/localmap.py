@@ -14,7 +14,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from vo.ba import WindowJob, apply_window, build_window, solve_window
+from vo.ba import WindowJob, apply_window, build_window, solve_window, with_translation_prior
 from vo.config import VOConfig
 from vo.pose import reprojection_errors, triangulate
 from vo.vomap import Keyframe, MapPoints
@@ -97,6 +97,8 @@ class LocalBA:
         if job is None:
             return
         cfg = self.cfg
+        if cfg.ba_prior_rel > 0 and len(job.keyframes) >= 3:
+            job = with_translation_prior(job, cfg.ba_prior_rel)
         args = (job, self.K, cfg.ba_iterations, cfg.ba_huber_px, cfg.ba_rel_tol)
         if cfg.ba_async:
             if self._pool is None:

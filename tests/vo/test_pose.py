@@ -131,6 +131,22 @@ def test_bundle_adjustment_reduces_error_and_keeps_fixed_poses():
     np.testing.assert_array_equal(res.poses[:2], noisy_poses[:2])
     for c in (2, 3, 4):
         assert np.linalg.norm(inv_T(res.poses[c])[:3, 3] - inv_T(poses[c])[:3, 3]) < 0.03
+    # a soft translation prior (vo.ba.with_translation_prior): at sigma 1e-4 the cameras it
+    # holds stay at the prior; none given (NaN rows) leaves the solution as without it
+    import dataclasses
+
+    prior = noisy_poses[:, :3, 3].copy()
+    prior[4] = np.nan
+    held = bundle_adjust(dataclasses.replace(prob, prior_t=prior, prior_sigma=1e-4), K,
+                         iterations=10, huber_px=2.0)
+    for c in (2, 3):
+        assert np.linalg.norm(held.poses[c, :3, 3] - prior[c]) < 1e-3
+    # measured 0.021 (start 0.084)
+    assert np.linalg.norm(inv_T(held.poses[4])[:3, 3] - inv_T(poses[4])[:3, 3]) < 0.05
+    none = np.full_like(prior, np.nan)
+    same = bundle_adjust(dataclasses.replace(prob, prior_t=none, prior_sigma=1.0), K,
+                         iterations=10, huber_px=2.0)
+    np.testing.assert_array_equal(same.poses, res.poses)
 
 
 def test_ground_height_and_scale_smoothing():
