@@ -139,7 +139,8 @@ class VOConfig:
     # kitti06 drop protocol, paired log-ATE change against off: 0.5 -0.007+-0.015, 0.1
     # -0.030+-0.022 (seeds 0-9) and -0.056+-0.028 (seeds 10-19; 60 runs -0.043+-0.018, all
     # frames 0.0223 -> 0.0219 m, so the ratio stays 1.38x), 0.03 +0.018+-0.049 (ratio 1.57x).
-    # Off until the two-lap renders and the test files are rerun with 0.1.
+    # s29's two-lap render (SIFT+BF) with 0.1: 2.155 -> 2.611 % of the path. Off until the
+    # other nine renders and the test files are rerun with it.
     ba_prior_rel: float = 0.0
     # ---- absolute scale ---------------------------------------------------------------------
     # Camera height above the ground plane in metres (KITTI 1.65; the kart's 0.19, thesis).
