@@ -53,10 +53,12 @@ is 0.019-0.040 m, median 0.023 (4 of 9 above 0.024).
 A cheaper front end for --offline, ``--set map.offline_n_features=700 --set
 map.offline_detect_width=552`` (SIFT pool 1750 at 0.45 scale on KITTI, 0.65 on the 848 px
 renders; MapConfig, off by default): CPU 0.64-0.73x the defaults' (4 alternating pairs in one
-process, load ~11: 93-101 vs 134-157 ms/frame; quiet-machine wall not measured: the machine
-stayed at load 8-15). Renders (one run each, load 8-14): s21 0.035 %, s22 0.035 %, s23
-0.010 %, s24 0.027 %, s26 0.015 % of the path (<= 0.1 %: met), revisits 235/241, 196/201,
-162/162, 128/128, 126/126, 0 false. kitti06: 0-50 0.026 m (misses 0.024), and over the same
+process, load ~11: 93-101 vs 134-157 ms/frame; under callgrind, deterministic and serialised:
+VO stage 0.65x, VO+loops+BA 0.67x, 39.5e9 -> 32.0e9 instructions with start-up; the
+quiet-machine wall was not measured: the machine stayed at load 6-15). Renders (one run
+each, load 8-14): s21 0.035 %, s22 0.035 %, s23 0.010 %, s24 0.027 %, s26 0.015 % of the
+path (<= 0.1 %: met), revisits 235/241, 196/201, 162/162, 128/128, 126/126, 0 false.
+kitti06: 0-50 0.026 m (misses 0.024), and over the same
 S x width grid (540/552/565 px) 0.016-0.042 m, median 0.033: worse than the defaults there,
 so not the default. (At exactly 0.45 instead of 552/1226 = 0.45024, starts 0-4 gave
 0.016-0.021 m: one more sign of the chaos, not a setting.) The smaller image alone (1000
