@@ -83,11 +83,12 @@ class VOConfig:
     # ---- map, PnP, keyframes ------------------------------------------------------------------
     # After PnP, the window's map points are projected and matched within this radius (0 = off).
     search_radius_px: float = 10.0
-    # ... the points of this many last keyframes (at least ba_window, 3): the local map. 20
-    # instead of 7 (with recover_min_points 8): six clips through s29's hedge bend, scale
+    # ... the points of this many last keyframes (at least ba_window and 3; 0 = those, the
+    # local map before this setting existed, identical for any ba_window): 20 instead of the
+    # default's 7 (with recover_min_points 8): six clips through s29's hedge bend, scale
     # after/before mean |log| 0.32 -> 0.14 (30 keyframes: 0.49), but the whole s29 run 2.155 ->
-    # 3.48 % of the path, so 7 (notes/helpers/vo_spreads.md).
-    local_map_keyframes: int = 7
+    # 3.48 % of the path, so off (notes/helpers/vo_spreads.md).
+    local_map_keyframes: int = 0
     # That search may also take features matched to the keyframe without a map point: an older
     # map point whose track broke is then linked (kept, with one more observation) instead of
     # triangulated again as a duplicate, if it reprojects onto the keyframe's feature as well.
