@@ -21,6 +21,14 @@ Measured 2026-12-18 (2 cores shared with other sessions; the load beside each fi
 p99 <= 20 ms and 0 dropped ticks: NOT shown on this machine (wall latency at load 7-9 is mostly
 waiting for a core); the CPU figures are the load-robust ones.
 
+The issue's figure, ``latency --minutes 10`` at 6c76606 on the quiet machine (nothing else
+running, load 1.3-1.8; 18 001 ticks, 627 s wall, real-time factor 0.96): camera-to-CAN latency
+p50 12.1 ms, p99 22.6 ms, 28 dropped ticks (target p99 <= 20 ms, 0 dropped: NOT met, close);
+main-thread CPU p50 10.0 / p99 18.8 ms, all the pipeline's threads p50 20.5 / p99 35.4 ms (356
+ticks whose all-thread CPU exceeds the period: the side-camera worker overlaps the centre);
+12 laps, MAE 0.872 cm, 0 off-track events, controller overhead 0.52 ms. The second session's
+ten minutes (load 6-8, searching every frame): p50 27.3, p99 81.4 ms, 5 581 dropped.
+
 Third session: the controller's detection follows the previous frame's lines
 (``LaneDetector(prior_first=True)``, ``LanePipeline``'s default): one marking fit per side while
 a boundary is followed, the Hough/candidate search only for a side whose followed fit is not
