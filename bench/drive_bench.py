@@ -28,6 +28,11 @@ main-thread CPU p50 10.0 / p99 18.8 ms, all the pipeline's threads p50 20.5 / p9
 ticks whose all-thread CPU exceeds the period: the side-camera worker overlaps the centre);
 12 laps, MAE 0.872 cm, 0 off-track events, controller overhead 0.52 ms. The second session's
 ten minutes (load 6-8, searching every frame): p50 27.3, p99 81.4 ms, 5 581 dropped.
+A second ten-minute run at 0f3082e straight after (quiet, load 1.3-1.9, real-time factor 1.15):
+p50 10.4 ms, p99 17.6 ms, 11 dropped ticks; per simulated minute p99 15.7-19.0 ms and 0-3
+dropped. The first run's worse figure overlapped the end of another engineer's job in its first
+minutes. So over the two runs: p99 17.6-22.6 ms (target 20: met in the quiet one, inside the
+spread), dropped 11-28 (target 0: NOT met).
 
 Third session: the controller's detection follows the previous frame's lines
 (``LaneDetector(prior_first=True)``, ``LanePipeline``'s default): one marking fit per side while
