@@ -252,13 +252,13 @@ WIDE_MAX_WIDTH = 320    # images at most this wide: a small wide-angle RC camera
 CHANNELS = ("white", "dark", "red_minus_blue", "yellow", "blue", "green", "white_yellow",
             "dark_grey")
 POLARITY = {"dark": "dark on light", "dark_grey": "dark on light"}
-# channels made by inverting the image (no such channel in lanefollow.preprocess.to_channel):
-# ``dark_grey`` is 255 - luminance, dark or coloured (red, blue, green) tape on a light floor. A
-# JPEG frame keeps its luminance at full resolution and its colour at half (4:2:0), so thin
-# coloured tape is sharp only there (measured on the indoor renders, development seeds 0-2,
-# channel forced: red tape F1 0.74 in yellow, 0.80 in red_minus_blue, 0.875 in dark_grey;
-# blue tape 0.89 in blue, 0.96 in dark_grey). Reflections are dark in it (no specular cut).
-INVERTED = {"dark_grey": "grey"}
+# ``dark_grey`` (the inverted image's luminance) is for dark or coloured (red, blue, green) tape
+# on a light floor: a JPEG frame keeps its luminance at full resolution and its colour at half
+# (4:2:0), so thin coloured tape is sharp only there (measured on the indoor renders,
+# development seeds 0-2, channel forced: red tape F1 0.74 in yellow, 0.80 in red_minus_blue,
+# 0.875 in dark_grey; blue tape 0.89 in blue, 0.96 in dark_grey). Reflections are dark in it,
+# so it runs without the specular cut.
+NO_SPECULAR = ("dark_grey",)
 RECHECK = 50            # frames between re-checks of the channel choice ...
 FIRST = 5               # ... after scoring each frame until this many showed any marking (the
 #                         operator frames at a tub's start, a black frame, do not count)
@@ -387,12 +387,7 @@ class AdaptiveDetector:
         pre = self._pre.get(channel)
         if pre is None:
             assert self.cfg is not None
-            cfg, ch = self.cfg, channel
-            if channel in INVERTED:
-                cfg, ch = _replace(cfg, specular=False), INVERTED[channel]
-            pre = self._pre[channel] = Preprocessor(cfg, channel=ch)
-        if channel in INVERTED:
-            image = cv2.bitwise_not(image)
+            pre = self._pre[channel] = Preprocessor(_channel_cfg(self.cfg, channel))
         return pre.run(image)  # type: ignore[attr-defined]
 
     def _trace(self, image: np.ndarray, channel: str,
@@ -443,7 +438,7 @@ class AdaptiveDetector:
                        + self.side_scores["right"].get(k, 0.0) for k in CHANNELS}
 
     def detect(self, image: np.ndarray | None, prior: object | None = None) -> object:
-        from lanefollow.boundaries import LaneBoundaries, check_image
+        from lanefollow.boundaries import LaneBoundaries, LaneDetector, check_image
 
         bad = check_image(image)
         if bad:
@@ -510,8 +505,8 @@ class AdaptiveDetector:
         # wins (measured: granite labels 0.56 vs 0.32, SigsFig tarp 0.62 vs 0.78)
         best_ch = max(self.scores, key=lambda k: self.scores[k]) if self.scores else "white"
         best_ch = best_ch if best_ch in self.channels.values() else self.channels["left"]
-        if self._hough is None or self._hough.channel != best_ch:
-            self._hough = _ChannelDetector(self.cfg, best_ch)
+        if self._hough is None or self._hough.cfg.channel != best_ch:
+            self._hough = LaneDetector(_replace(_channel_cfg(self.cfg, best_ch), auto=False))
         first = self.n_meth < FIRST
         if first or self.frames % RECHECK == 0:
             # re-checked like the channel: what the first frames showed (the operator at the
@@ -704,25 +699,11 @@ class ScaledDetector:
                               b.confidence, b.reason)
 
 
-class _ChannelDetector:
-    """The Hough search of ``LaneDetector`` on one marking channel, including the channels of
-    INVERTED (run on the inverted image)."""
-
-    def __init__(self, cfg: LaneConfig, channel: str) -> None:
-        from lanefollow.boundaries import LaneDetector
-
-        self.channel = channel
-        self.invert = channel in INVERTED
-        kw: dict[str, object] = {"auto": False, "channel": INVERTED.get(channel, channel)}
-        if self.invert:
-            kw["specular"] = False
-        self.cfg = _replace(cfg, **kw)
-        self.det = LaneDetector(self.cfg)
-
-    def detect(self, image: np.ndarray, prior: object | None = None) -> object:
-        if self.invert:
-            image = cv2.bitwise_not(image)
-        return self.det.detect(image, prior)  # type: ignore[arg-type]
+def _channel_cfg(cfg: LaneConfig, channel: str) -> LaneConfig:
+    """``cfg`` on the marking channel ``channel`` (without the specular cut where NO_SPECULAR)."""
+    if channel in NO_SPECULAR:
+        return _replace(cfg, channel=channel, specular=False)
+    return _replace(cfg, channel=channel)
 
 
 def _replace(cfg: LaneConfig, **kw: object) -> LaneConfig:

@@ -39,7 +39,8 @@ class LaneConfig:
 
     # --- pre-processing (seed Part 2: grey, CLAHE, Gaussian blur, dilation, Canny) -------------
     channel: str = "white"              # grey | white | red_minus_blue | white_yellow | dark |
-    #                                     yellow | blue | green (lanefollow.preprocess.to_channel)
+    #                                     yellow | blue | green | dark_grey
+    #                                     (lanefollow.preprocess.to_channel)
     clahe_clip: float = 1.0
     clahe_tile: int = 8
     blur_ksize: int = 5
@@ -201,7 +202,7 @@ class LaneConfig:
 
     def __post_init__(self) -> None:
         channels = ("grey", "white", "red_minus_blue", "white_yellow", "dark", "yellow", "blue",
-                    "green")
+                    "green", "dark_grey")
         choices = {"channel": channels, "side_channel": channels,
                    "hough": ("standard", "probabilistic"),
                    "steer_method": ("intercept", "vanishing"),

@@ -23,19 +23,23 @@ def to_channel(image: np.ndarray, channel: str) -> np.ndarray:
     Colour-contrast channels for tape (issue 13): ``yellow`` 2((R+G)/2 - B), ``blue``
     2(B - (R+G)/2), ``green`` 2(G - (R+B)/2), each bright only for its hue on a grey or white
     floor; ``dark``: 255 - the largest of B, G, R, bright for dark (black, blue, red) tape on a
-    light floor (the polarity flip of ``white``).
+    light floor (the polarity flip of ``white``); ``dark_grey``: the luminance of the inverted
+    image, bright for dark or coloured tape on a light floor and sharp where colour is not (a
+    JPEG keeps luminance at full resolution, colour at half).
     """
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
     if image.dtype != np.uint8:
         image = np.clip(np.nan_to_num(image), 0, 255).astype(np.uint8)
     if image.ndim == 2:
-        return image
+        return cv2.bitwise_not(image) if channel == "dark_grey" else image
     img = image
     if img.shape[2] == 4:
         img = img[:, :, :3]
     if channel == "grey":
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if channel == "dark_grey":
+        return cv2.cvtColor(cv2.bitwise_not(img), cv2.COLOR_BGR2GRAY)
     b, g, r = cv2.split(img)
     if channel == "white":
         return cv2.min(cv2.min(b, g), r)
