@@ -143,6 +143,16 @@ from lanefollow.controller import percentile  # noqa: E402
 from lanefollow.sim import KartParams  # noqa: E402
 
 
+def over_period(comp: np.ndarray, wall: np.ndarray, cpu: list[float], period: float,
+                ) -> str:
+    """The ticks whose compute exceeded the period (engaged tick index: tick ms / pipeline
+    wall ms / pipeline thread CPU ms): wall well above CPU is waiting for a core, CPU well above
+    its usual figure is a slowed core or a tick with more work (a candidate search)."""
+    c = np.asarray(cpu[-len(comp):]) if len(comp) else np.asarray(cpu)
+    idx = np.flatnonzero(comp > period)[:20]
+    return ", ".join(f"{i}: {comp[i]:.1f}/{wall[i]:.1f}/{c[i]:.1f}" for i in idx) or "none"
+
+
 def latency(args: argparse.Namespace) -> dict:
     from lanefollow.config import load_config
     from lanefollow.pipeline import LanePipeline
@@ -197,7 +207,8 @@ def latency(args: argparse.Namespace) -> dict:
            "side_cameras": "both every tick" if args.both_sides else "alternating when healthy",
            "detection": ("search every frame" if args.search_every_frame
                          else "prior_first (follow the previous lines, search the rest)"),
-           "load_1min_start_end": f"{load0:.2f} / {os.getloadavg()[0]:.2f}"}
+           "load_1min_start_end": f"{load0:.2f} / {os.getloadavg()[0]:.2f}",
+           "over_period": over_period(comp, b, bare_cpu, 1e3 / args.fps)}
     print("\n| metric | value |\n|---|---|")
     for k, v in out.items():
         print(f"| {k} | {v} |")

@@ -380,7 +380,7 @@ class LaneDetector:
         y_ref = prep.y0 + prep.marks.shape[0] - 1.0
         x_ref = x1 - (y_ref - y1) * math.tan(angle)
         fit = fit_marking(prep, angle, x_ref, y_ref, self.cfg_prior,
-                          side=1 if name == "left" else -1)
+                          side=1 if name == "left" else -1, refit_px=FOLLOW_REFIT_PX)
         width, height = prep.image_size
         # the vanishing-point prior is not applied: a line followed from the previous frame may
         # be the far piece of a bend, whose tangent misses the vanishing point
@@ -461,6 +461,13 @@ PRIOR_RIVALS = 1      # rival fits when the search's first fit continues the fol
 #                      (prior_first): rendered 10 fps recordings as sequences, F1 / precision /
 #                      MAPD identical to 3 rivals (ccw-edge 0.9921, cw-zigzag 0.9922, circuit
 #                      0.8883); 0 rivals lost a frame on ccw-edge (0.9901)
+
+
+FOLLOW_REFIT_PX = 2.0  # a followed line's fit is not measured a second time when it lies
+#                      within this of the previous frame's line (see ridge.fit_marking):
+#                      rendered 10 fps recordings as sequences, F1 / precision identical at 2
+#                      and 3 px, lost at 4 (circuit 0.8883 -> 0.8852); main-thread CPU per
+#                      closed-loop tick p50 8.9 -> 7.8 ms at 2 px
 
 
 def _same_marking(a: Segment, b: Segment, width: int) -> bool:

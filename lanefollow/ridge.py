@@ -499,20 +499,23 @@ def _near_straight(pts: np.ndarray, tol: float, min_len: float, far_straight: bo
 
 
 def fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
-                passes: int = 2, side: int = 0) -> MarkingFit | None:
+                passes: int = 2, side: int = 0, refit_px: float = 0.0) -> MarkingFit | None:
     """The marking centre line near the coarse line, or None when no marking supports it
     (see :func:`_fit_marking`)."""
     with np.errstate(all="ignore"):  # NaN samples outside the ROI and flat profiles
-        return _fit_marking(prep, angle, x_ref, y_ref, cfg, passes, side)
+        return _fit_marking(prep, angle, x_ref, y_ref, cfg, passes, side, refit_px)
 
 
 def _fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: LaneConfig,
-                 passes: int = 2, side: int = 0) -> MarkingFit | None:
+                 passes: int = 2, side: int = 0, refit_px: float = 0.0) -> MarkingFit | None:
     """The marking centre line near the coarse line, or None when no marking supports it.
 
     Pass 1 measures centres along the coarse line, follows the marking down to its near end
     and keeps the near part that is straight; pass 2 measures again along that line (profiles
-    perpendicular to it, so the centres are unbiased) when it moved."""
+    perpendicular to it, so the centres are unbiased) when it moved: by more than half a pixel
+    at either end of the span measured, or, with ``refit_px`` > 0 (a line followed from the
+    previous frame, which already lies along the marking), when the fitted segment's ends lie
+    ``refit_px`` or more off the measured line."""
     w_img, h_img = prep.image_size
     roi_h = prep.marks.shape[0]
     box = (float(prep.x0), float(prep.y0), float(prep.x0 + prep.marks.shape[1] - 1),
@@ -600,6 +603,8 @@ def _fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: 
         lo, hi = (a0, a1) if a0[1] >= a1[1] else (a1, a0)
         if float(np.hypot(*(lo - p0))) < 0.5 and float(np.hypot(*(hi - p1))) < 0.5:
             break
+        if max(abs(float((pb - p0) @ n)), abs(float((pt - p0) @ n))) < refit_px:
+            break  # the fit lies along the measured line: its profiles were square to it
         new_angle = math.atan2(hi[0] - lo[0], lo[1] - hi[1])
         seg = clip_line(new_angle, float(lo[0] - (y_ref - lo[1]) * math.tan(new_angle)), y_ref,
                         (box[0], max(box[1], float(hi[1])), box[2], min(box[3], float(lo[1]))))
