@@ -12,7 +12,8 @@ from typing import Any
 
 
 def stage(ctx: Any) -> Any:
-    from lanefollow.closedloop import SimOptions, plot_report, run_closed_loop
+    from lanefollow.closedloop import SimOptions, run_closed_loop
+    from lanefollow.simreport import plot_report
     from vo.demo import DemoSection
     from vo.fileio import atomic_write_json
 

@@ -68,13 +68,14 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--plot", default=None, help="report plot PNG (simulation)")
     add_overwrite_option(p)
     # the project's settings scheme: --preset (lane), --config FILE.toml ([drive], [lane]),
-    # --set drive.halt_brake=0.8 / --set lane.canny_low=60 (bare keys mean [drive])
-    # (the lane preset defaults to kart, or auto on indoor tracks: filled in by drive_main)
-    add_config_options(p, "drive", presets=True, default_preset=None,
-                       preset_names=preset_names())
-    for act in p._actions:
-        if act.dest == "preset":
-            act.help = (act.help or "") + " (lane settings; default kart, auto on indoor tracks)"
+    # --set drive.halt_brake=0.8 / --set lane.canny_low=60 (bare keys mean [drive]).
+    # --preset is defined here (not by add_config_options) because its default depends on the
+    # track: kart, or auto on indoor tracks (filled in by drive_main)
+    p.add_argument("--preset", default=None, metavar="NAME|FILE",
+                   help=f"settings preset: a name ({', '.join(preset_names())}) or a TOML file "
+                        "of the --config shape (lane settings; default kart, auto on indoor "
+                        "tracks)")
+    add_config_options(p, "drive")
     return p
 
 
@@ -105,8 +106,9 @@ def drive_main(argv: list[str]) -> int:
 
 
 def _sim(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
-    from lanefollow.closedloop import SimOptions, parse_fault, plot_report, run_closed_loop
+    from lanefollow.closedloop import SimOptions, parse_fault, rig_cameras, run_closed_loop
     from lanefollow.record import Recorder, check_output_dir
+    from lanefollow.simreport import plot_report
     from vo.fileio import check_output_file, check_plot_file, json_with
 
     report = plot = None
@@ -138,9 +140,7 @@ def _sim(args: argparse.Namespace, dcfg: Any, lcfg: Any) -> int:
         dcfg = replace(dcfg, rate_hz=args.fps)  # the sender runs at the processing rate
     recorder = None
     if args.record:
-        from lanefollow.closedloop import _Blind
-
-        cams = {c.name: c.intrinsics_dict() for c in _Blind(opts).rig}
+        cams = {c.name: c.intrinsics_dict() for c in rig_cameras(opts)}
         recorder = Recorder(args.record, cams, args.fps, dcfg.record_queue, dcfg.record_flush_s,
                             meta={"simulated_drive": True, "track": args.track}).start()
     try:

@@ -11,12 +11,13 @@ import pytest
 
 from lanefollow import LaneError
 from lanefollow.can import KartCodec, open_bus
-from lanefollow.closedloop import SimOptions, halt_on_bus, parse_fault, run_closed_loop
+from lanefollow.closedloop import SimOptions, parse_fault, run_closed_loop
 from lanefollow.config import LaneConfig
 from lanefollow.controller import DISENGAGED, ENGAGED, HALTED, Controller, ThreadedLoop
 from lanefollow.drive_config import DriveConfig
 from lanefollow.fusion import Fusion
 from lanefollow.parts import BoundedQueue, CollectorPacer, Grabber, LatestSlot
+from lanefollow.simreport import halt_on_bus
 from lanefollow.steer import SteerCommand
 
 
