@@ -34,6 +34,27 @@ dropped. The first run's worse figure overlapped the end of another engineer's j
 minutes. So over the two runs: p99 17.6-22.6 ms (target 20: met in the quiet one, inside the
 spread), dropped 11-28 (target 0: NOT met).
 
+Fifth session (2026-12-18), on a quiet host (load 0.5-2.1: the bench itself):
+
+* ``latency --minutes 10`` at d8cd737 (load 0.5 -> 1.9): p50 10.3, p99 16.2 ms, 2 dropped
+  ticks, main-thread CPU p50 8.9 / p99 14.6 ms, MAE 0.870 cm. The same code gave p99 20.4 ms
+  and 2 dropped at load ~2.2 in the fourth session: the host's other jobs move p99 by ~4 ms.
+* A followed line's fit is not measured a second time when it lies within 2 px of the previous
+  frame's line (``boundaries.FOLLOW_REFIT_PX``): main-thread CPU p50 8.7 -> 7.3 ms over two
+  simulated minutes. Ten minutes at 77e9e16, seed 1 (load 1.6 -> 2.1): p50 8.8, p99 **15.7
+  ms**, **0** dropped, CPU p50 7.5 / p99 14.0 ms, MAE 0.855 cm, 0 off-track. Seed 2 (load
+  1.3 -> 2.0): p50 8.9, p99 **16.3 ms**, **1** dropped (tick 17792: 33.6 ms, pipeline CPU 31.6
+  ms: a tick with more work, not waiting), MAE 0.839 cm. p99 <= 20 ms: met in both with a 4 ms
+  margin; 0 dropped: met in one of two.
+* What the remaining over-period ticks are (ten minutes of seed 2 tick by tick, instrumented,
+  3 over the period): searching ticks with 8-11 marking fits, most of them candidates whose
+  marking is found but not straight (1.7-1.9 ms each, rejected after pass 1), and ticks where
+  the same fits take twice their usual CPU (6-8 ms a fit, Hough 4-6 ms instead of 2.4: the
+  host's other jobs slowing the core, thread CPU included).
+* ``random --runs 50 --seconds 6 --blind-at 0.3`` at 77e9e16 + the side cameras' paint test
+  (lanefollow.offtrack): 0 off-track events, max deviation 38.0 cm (the start), late MAE median
+  0.92 cm, the off-track module acted while blind in 16 of 50 runs, 0 halted.
+
 Fourth session (2026-12-18):
 
 * ``latency --minutes 10`` with the garbage-collector pacer, at e2bf1a6 on the quiet machine

@@ -108,7 +108,10 @@ class OffTrackDetector:
         for i in np.argsort(-cands.weight, kind="stable")[:MAX_FITS]:
             fit = fit_marking(prep, float(cands.angle[i]), float(cands.x_ref[i]), cands.y_ref,
                               self.cfg)
-            if fit is None:
+            if fit is None or fit.contrast < self.cfg.step_paint * prep.paint:
+                # dull: a ridge of ground between dark patches, a shadow or puddle edge, not
+                # paint (the rule of the border-piece search); a boundary in the region of
+                # search is its brightest thing
                 continue
             x = segment_x_at(fit.segment, y_mid)
             if not math.isfinite(x):

@@ -88,11 +88,15 @@ def test_side_camera_drops_reflections_and_reads_the_run_channel():
     """Issue 13: the side cameras took a chain of ceiling-light reflections for a boundary and
     never saw dark tape (white channel only). With the specular cut on (the ``wide`` profile's
     ``specular``) the chain is no line; with the channel the adaptive default chose (``dark``)
-    dark tape is seen; the right camera can read its own channel."""
+    dark tape is seen; the right camera can read its own channel. The paint-brightness test
+    of a side fit (``step_paint``) rejects the chain too: without either, it is a boundary."""
     wide = replace(load_config("wide"), width=160, height=120)
     assert wide.specular
     blobs = _glossy_side(None)
-    assert OffTrackDetector(replace(wide, specular=False), "left").read(blobs).value > 0
+    bare = replace(wide, specular=False, step_paint=0.0)
+    assert OffTrackDetector(bare, "left").read(blobs).value > 0
+    assert OffTrackDetector(replace(wide, specular=False), "left").read(blobs).value == 0.0
+    assert OffTrackDetector(replace(wide, step_paint=0.0), "left").read(blobs).value == 0.0
     assert OffTrackDetector(wide, "left").read(blobs).value == 0.0
     dark = _glossy_side((40, 40, 40))
     assert OffTrackDetector(wide, "left").read(dark).value == 0.0     # white: not seen
