@@ -14,6 +14,16 @@ centre-camera render against ``IndoorScene.render`` (same pixels) in one run (CP
     .venv/bin/python bench/indoor_drive_bench.py laps --steer-method intercept
     .venv/bin/python bench/indoor_drive_bench.py render
 
+Re-measured 2026-12-18 (fifth session) at 5793e2c, and at d8cd737 and 8bde475 for the two
+laps that differ from the table below (deterministic; identical with and without the side
+cameras' paint test of 5793e2c): 12 of 16 laps finish, 13 with 0 off-track events.
+  seeds 200/201: 6 of 8 laps (the table below says 7): blue_tape:200 22.9/58.0 1 off halted
+  at 8bde475 too (not the 5.0/9.4 lap written there), dark_tape:201 19.0/40.9 1 off, lap
+  (not 14.5/25.0 0 off); the other six as below within 0.3 cm (road_mat:201 2.9/7.2 lap).
+  seeds 300/301: white_granite 5.5/12.5 and 5.6/17.9 (was 10.1/18.2) 0 off, lap; blue_tape
+  10.9/14.9 and 9.8/18.2, dark_tape 11.0/14.9 and 9.8/18.2, 0 off, lap; road_mat 38.7/131 2
+  off halted, 14.5/48.7 1 off halted (6 of 8 laps as below).
+
 Measured 2026-12-18 at 8bde475 (issue 13: the side cameras cut reflected ceiling lights sized
 by the side image's width and read the channel the adaptive default chose for their side; load
 5-7, deterministic), MAE / max cm, off-track events:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapping import MapError
 from mapping.config import MapConfig
 from mapping.loops import LoopClosure
 from mapping.posegraph import PoseGraph, PoseGraphResult, information, optimise, relative
@@ -93,14 +94,39 @@ def attach_frames(snapshot, kf_ids: np.ndarray, kf_poses: np.ndarray, kf_scales:
     return out
 
 
+def anchored(g: PoseGraph, idx: np.ndarray, xyz: np.ndarray, sigma: np.ndarray) -> PoseGraph:
+    """``g`` moved into the frame of known world positions ``xyz`` of its vertices ``idx`` (a
+    geo-tagged map's, with standard deviations ``sigma``, m) and given them as position priors.
+    The move is the similarity (rigid for an SE(3) graph, whose scale is metric already) that
+    fits the vertices' positions onto ``xyz``, so the optimiser starts near the priors rather
+    than in the VO's own frame; the relative measurements are unchanged by it."""
+    from dataclasses import replace
+
+    from vo.evaluate import apply_similarity, umeyama
+
+    idx = np.asarray(idx, dtype=np.int64)
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    if len(idx) < 3:
+        raise MapError(f"anchoring a pose graph needs 3 or more positions, got {len(idx)}")
+    R, t, s = umeyama(g.poses[idx, :3, 3], xyz, with_scale=g.sim3)
+    return replace(g, poses=apply_similarity(g.poses, R, t, s), scales=g.scales * s,
+                   prior_i=idx, prior_xyz=xyz, prior_sigma=np.asarray(sigma, dtype=np.float64))
+
+
 def close_loops(snapshot, loops: tuple[LoopClosure, ...], cfg: MapConfig | None = None,
-                sim3: bool | None = None, method: str = "lm") -> ClosedRun:
+                sim3: bool | None = None, method: str = "lm",
+                positions: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                ) -> ClosedRun:
     """Optimise the keyframe graph with ``loops`` and re-attach every frame. ``sim3`` defaults
-    to True unless the snapshot has a metric scale (``snapshot.scale != 1``)."""
+    to True unless the snapshot has a metric scale (``snapshot.scale != 1``). ``positions``
+    (keyframe index, world xyz, sigma m: a geo-tagged map's fixes) anchors the graph in their
+    frame (:func:`anchored`); the poses returned are then in it."""
     cfg = cfg or MapConfig()
     if sim3 is None:
         sim3 = float(getattr(snapshot, "scale", 1.0)) == 1.0
     g = keyframe_graph(snapshot, loops, cfg, sim3=sim3)
+    if positions is not None:
+        g = anchored(g, *positions)
     res = optimise(g, cfg, method=method)
     poses = attach_frames(snapshot, g.ids, res.poses, res.scales)
     row_of = {kf.id: kf.frame for kf in snapshot.keyframes}

@@ -82,6 +82,11 @@ class MapConfig:
     # each keyframe is also joined to this many of its covisible keyframes (ORB-SLAM's essential
     # graph keeps the strong covisibility edges; a few suffice to stiffen a chain)
     covisible_edges: int = 3
+    # With ``kartvo odometry --map MAP --loop-closure`` the map's verified keyframe positions
+    # enter the graph as position priors (mapping.closure.anchored), so the optimised
+    # trajectory is held to the map between loops too (the issue's "optional position priors
+    # from a geo-tagged map"); False: the graph alone, fitted to the map's frame afterwards.
+    map_priors: bool = True
     # --- loop candidates (mapping.loops) ---------------------------------------------------
     # Keyframes closer than this in time are never loop candidates (ORB-SLAM skips covisible
     # keyframes; a time window does the same for a kart that drives on: 10 s is ~1/3 of a UTrack lap

@@ -77,7 +77,9 @@ class LoopClosureExtension:
         cfg = _map_config(args)
         metric = run.config.camera_height is not None
         search = find_loops(snap, cfg)
-        closed = close_loops(snap, search.loops, cfg, sim3=not metric)
+        positions = keyframe_fixes(snap, getattr(run, "fixes", None)) if cfg.map_priors \
+            else None
+        closed = close_loops(snap, search.loops, cfg, sim3=not metric, positions=positions)
         res = closed.result
         vo_tr = run.result.trajectory
         lines = [f"loop closure: {len(snap.keyframes)} keyframes, {search.n_candidates} "
@@ -94,9 +96,12 @@ class LoopClosureExtension:
             lines.append(ba.summary())
             what = "loop closure and bundle adjustment"
         tr = Trajectory(vo_tr.timestamps, poses)
+        if positions is not None:
+            lines.append(f"pose graph held to {len(positions[0])} map positions (priors, "
+                         f"sigma {float(np.median(positions[2])):.3f} m): in the map's frame")
         if len(run.trajectory) != len(tr):        # unreadable frames filled by the VO command
             tr, _ = tr.interpolate(run.trajectory.timestamps, max_gap=np.inf, max_dt=np.inf)
-        elif not np.allclose(run.trajectory.poses, vo_tr.poses):
+        elif positions is None and not np.allclose(run.trajectory.poses, vo_tr.poses):
             # an earlier extension (--map: geo scale and frame) moved the VO's trajectory: keep
             # its frame by a Sim(3) fit of the loop-closed trajectory onto it
             from vo.evaluate import apply_similarity, umeyama
@@ -120,6 +125,20 @@ class LoopClosureExtension:
             artifacts["loop plot"] = str(plot_closure(args.loop_plot, gt, run.trajectory, tr,
                                                       closed.loop_pairs))
         return replace_trajectory(run, tr, *lines, **artifacts)
+
+
+def keyframe_fixes(snap, fixes) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """An earlier extension's position fixes (``OdometryRun.fixes``: --map) at keyframe rows,
+    as (keyframe index, xyz, sigma) for :func:`mapping.closure.close_loops`; None with fewer
+    than 3 (they could not fix the frame)."""
+    if fixes is None:
+        return None
+    kf_of_row = {int(kf.frame): n for n, kf in enumerate(snap.keyframes)}
+    sel = [i for i, r in enumerate(fixes.rows.tolist()) if int(r) in kf_of_row]
+    if len(sel) < 3:
+        return None
+    idx = np.array([kf_of_row[int(fixes.rows[i])] for i in sel], dtype=np.int64)
+    return idx, np.asarray(fixes.xyz)[sel], np.asarray(fixes.sigma)[sel]
 
 
 def _user_vo_keys(args: argparse.Namespace) -> set[str]:

@@ -10,6 +10,7 @@ time) and ``<stem>.scale.png``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
@@ -184,8 +185,32 @@ class MapScaleExtension:
             lines.append(f"metric trajectory vs ground truth: ATE SE(3) {e.rmse:.3f} m "
                          f"({100 * e.rmse / max(gt.path_length(), 1e-9):.2f} % of "
                          f"{gt.path_length():.1f} m), no alignment {raw:.3f} m")
-        return replace_trajectory(run, tr, *lines, **{"scale over time": str(js),
-                                                      "scale plot": str(png)})
+        fixes, sigma = map_fixes(rows_a, np.asarray(pos).reshape(-1, 3), metric)
+        lines.append(f"map positions kept for later stages: {len(fixes.rows)} of {len(rows)} "
+                     f"(sigma {sigma:.3f} m from their residuals)")
+        out_run = replace_trajectory(run, tr, *lines, **{"scale over time": str(js),
+                                                         "scale plot": str(png)})
+        return dataclasses.replace(out_run, fixes=fixes)
+
+
+def map_fixes(rows: np.ndarray, pos: np.ndarray, metric: np.ndarray) -> tuple[Any, float]:
+    """The verified map positions as :class:`vo.commands.odometry.PositionFixes` with one
+    sigma for all: the median distance between each position and the metric trajectory's (a
+    robust spread of the retrieval positions about the windowed fit; for isotropic errors it
+    is 1.2-1.5 x their per-axis sigma, so on the safe side), at least ``MIN_FIX_SIGMA_M``.
+    Positions farther than 3 sigma from the fit (a wrong retrieval it outvoted) are left out.
+    Returns (fixes, sigma)."""
+    from vo.commands.odometry import PositionFixes
+
+    d = np.linalg.norm(pos - metric[rows, :3, 3], axis=1) if len(rows) else np.zeros(0)
+    sigma = max(MIN_FIX_SIGMA_M, float(np.median(d))) if len(d) else MIN_FIX_SIGMA_M
+    keep = d <= 3.0 * sigma
+    return PositionFixes(rows=rows[keep], xyz=pos[keep],
+                         sigma=np.full(int(keep.sum()), sigma)), sigma
+
+
+MIN_FIX_SIGMA_M = 0.05   # a floor for the fixes' sigma: the map's geotags are no better than
+#                          a few cm (the rendered ones are exact; a GNSS-tagged map's are worse)
 
 
 def plot_scale(path: Path, series: list[dict], tr: Any, map_pos: np.ndarray, title: str

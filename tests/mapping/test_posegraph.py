@@ -231,6 +231,38 @@ def test_position_priors_pin_the_graph_to_the_map(sim3):
         dataclasses.replace(g, prior_i=np.array([0, 20, 40, 99]))
 
 
+def test_anchored_graph_starts_in_the_map_frame_and_keeps_to_it():
+    """``kartvo odometry --map --loop-closure``: the VO's graph lives in its own frame and units,
+    the map's positions in metres. mapping.closure.anchored moves the graph onto them (a Sim(3)
+    fit) and adds them as priors, so the solve starts next to them; it then holds the drifted
+    chain (no loop) to them."""
+    import dataclasses
+
+    from mapping.closure import anchored
+    from vo.evaluate import apply_similarity
+
+    truth, drifted, g3, _ = _drift_graphs(1.003)
+    g = dataclasses.replace(g3, edge_i=g3.edge_i[~g3.edge_loop], edge_j=g3.edge_j[~g3.edge_loop],
+                            edge_T=g3.edge_T[~g3.edge_loop], edge_s=g3.edge_s[~g3.edge_loop],
+                            edge_info=g3.edge_info[~g3.edge_loop],
+                            edge_loop=g3.edge_loop[~g3.edge_loop])
+    # the map's frame: rotated 60 deg, 0.25 map units per VO unit, 2 km away
+    R = Rotation.from_euler("z", 60, degrees=True).as_matrix()
+    t, s = np.array([2000.0, -500.0, 3.0]), 0.25
+    map_truth = apply_similarity(truth, R, t, s)
+    idx = np.array([0, 20, 40, 60])
+    a = anchored(g, idx, map_truth[idx, :3, 3], np.full(4, 0.05))
+    start = ate(map_truth, a.poses, "none").rmse
+    res = optimise(a)
+    end = ate(map_truth, res.poses, "none").rmse
+    off = np.abs(res.poses[idx, :3, 3] - map_truth[idx, :3, 3]).max()
+    # measured (deterministic): ATE in the map frame, no alignment, 0.179 m at the start (the
+    # fit) -> 0.090 m; the priors met to 0.049 m (their sigma 0.05 m)
+    assert start < 0.3 and end < 0.6 * start and off < 0.1, (start, end, off)
+    with pytest.raises(MapError, match="3 or more"):
+        anchored(g, idx[:2], map_truth[idx[:2], :3, 3], np.full(2, 0.05))
+
+
 @pytest.mark.parametrize("sim3", [False, True])
 def test_fast_solve_ends_where_plain_lm_ends(sim3):
     """Gauss-Newton steps with the LM fallback, METIS, and the rejection pass's early first stop

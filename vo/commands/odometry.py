@@ -44,6 +44,16 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
+class PositionFixes:
+    """Known positions of some trajectory rows in the frame of the trajectory to be written
+    (an extension's, e.g. a geo-tagged map's), for a later extension to hold the poses to."""
+
+    rows: np.ndarray                 # (K,) int64 trajectory rows
+    xyz: np.ndarray                  # (K, 3) positions (m)
+    sigma: np.ndarray                # (K,) their standard deviations (m)
+
+
+@dataclass(frozen=True)
 class OdometryRun:
     """One ``kartvo odometry`` run as the extensions see it."""
 
@@ -55,6 +65,7 @@ class OdometryRun:
     frame_ids: np.ndarray            # source frame index of each trajectory row
     report: tuple[str, ...] = ()     # lines printed after the run
     artifacts: dict[str, str] = field(default_factory=dict)   # name -> file written
+    fixes: PositionFixes | None = None   # positions an extension measured (--map)
 
 
 class OdometryExtension(Protocol):
