@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -19,6 +20,37 @@ def _revisits(rec, n: int) -> np.ndarray:
     with open(f, newline="") as fh:
         return np.array([int(r["index"]) for r in csv.DictReader(fh) if int(r["index"]) < n],
                         dtype=np.int64)
+
+
+def _with_map_priors(run, recording: Path, mapdir: Path, out: Path
+                     ) -> tuple[float, float, int]:
+    """``kartvo odometry --map MAPDIR --loop-closure``'s extensions applied to the demo's VO
+    run (the code the command runs): the metric position error against the ground truth,
+    without alignment, from the map alone and with the loops and the map's positions as
+    priors, and how many positions were kept."""
+    import argparse
+
+    from mapping.odometry_ext import LoopClosureExtension
+    from retrieval.odometry_ext import MapScaleExtension
+    from vo.commands.odometry import OdometryRun
+
+    args = argparse.Namespace(map=str(mapdir), map_window=40, source=str(recording),
+                              out=str(out / "map_loops_tum.txt"), overwrite=True,
+                              loop_closure=True, offline=False, save_graph=None, loop_plot=None)
+    ext = MapScaleExtension()
+    ext.check(args)
+    res = run.result
+    base = OdometryRun(args=args, source=run.source, config=run.config, result=res,
+                       trajectory=res.trajectory, frame_ids=np.arange(len(res.trajectory)))
+    on_map = ext.apply(base)
+    closed = LoopClosureExtension().apply(on_map)
+    gt = run.source.groundtruth.positions
+
+    def err(tr) -> float:
+        return float(np.sqrt(np.mean(np.sum((tr.positions - gt) ** 2, axis=1))))
+
+    n_fix = 0 if on_map.fixes is None else len(on_map.fixes.rows)
+    return err(on_map.trajectory), err(closed.trajectory), n_fix
 
 
 def stage(ctx: DemoContext) -> DemoSection:
@@ -96,6 +128,15 @@ def stage(ctx: DemoContext) -> DemoSection:
         else:
             md.append("- this recording has no ground-truth revisits (the quick demo covers "
                       "part of one lap), so there is nothing to close")
+    mapdir = ctx.results.get("geomap_lap1")
+    if mapdir is not None and gt is not None and len(rev):
+        e_map, e_prior, n_fix = _with_map_priors(run, ctx.recording, Path(mapdir), out)
+        metrics["map only position error m"] = round(e_map, 3)
+        metrics["map + loops position error m"] = round(e_prior, 3)
+        md.append(f"- with the lap-1 map of the map stage (`kartvo odometry --map MAP "
+                  f"--loop-closure`, the same two extensions on this VO run): position error "
+                  f"without any alignment {e_map:.3f} m from the map alone, **{e_prior:.3f} m** "
+                  f"with the loops and {n_fix} map positions as priors in the pose graph")
     md.append(f"- stage time {time.perf_counter() - t0:.1f} s (the VO run, {t_vo:.1f} s, is the "
               "odometry stage's)")
     return DemoSection(title="Loop closure (pose graph)", markdown="\n".join(md),

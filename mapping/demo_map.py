@@ -52,6 +52,7 @@ def stage(ctx: Any) -> Any:
               processes=False)   # threads: works from any host process
     t_build = time.perf_counter() - t0
     gm = load_map(mapdir)
+    ctx.results["geomap_lap1"] = mapdir     # the loop-closure stage holds its graph to it
     # retrieval of every 4th lap-2 frame against the ground truth (2 m radius)
     src = open_source(rec, cam="centre", frames=slice(q_start, None))
     loc = MapLocaliser(gm, src.camera)

@@ -122,3 +122,31 @@ def test_odometry_map_refused_before_the_run(rec: Path, tmp_path: Path, capsys) 
     err = capsys.readouterr().err
     assert err.startswith("kartvo: error:") and "map folder not found" in err
     assert not out.exists()
+
+
+def test_odometry_map_and_loop_closure_hold_the_graph_to_the_map(built: Path, rec: Path,
+                                                                 tmp_path: Path,
+                                                                 capsys) -> None:
+    """``--map`` with ``--loop-closure``: the map's verified keyframe positions become position
+    priors of the pose graph (its trajectory is in the map's frame without a refit), and
+    ``--set map.map_priors=false`` is the graph alone. 40 frames, the map holds the even frames
+    0-22, so there is no loop: the priors are what moves the poses."""
+    from vo.sources import open_source
+    from vo.trajectory import Trajectory
+
+    gt = open_source(rec, cam="centre").groundtruth.positions
+    errs = {}
+    for name, extra in (("map", []), ("priors", ["--loop-closure"]),
+                        ("graph", ["--loop-closure", "--set", "map.map_priors=false"])):
+        out = tmp_path / f"{name}.txt"
+        assert kartvo(["odometry", str(rec), "--map", str(built), "-o", str(out), "-q",
+                       *extra]) == 0
+        text = capsys.readouterr().out
+        assert ("pose graph held to" in text) == (name == "priors"), text
+        est = Trajectory.load(out).positions
+        errs[name] = float(np.sqrt(np.mean(np.sum((est - gt) ** 2, axis=1))))
+    print(errs)
+    # measured (deterministic here): position error without alignment, map alone 0.541 m
+    # (a 300-feature map of 12 frames), graph alone 0.541 m (no loop: the VO refitted to the
+    # map's frame), with the priors 0.342 m (0.63 x)
+    assert errs["priors"] <= 0.85 * min(errs["map"], errs["graph"]), errs
