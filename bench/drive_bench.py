@@ -45,7 +45,9 @@ Fifth session (2026-12-18), on a quiet host (load 0.5-2.1: the bench itself):
   ms**, **0** dropped, CPU p50 7.5 / p99 14.0 ms, MAE 0.855 cm, 0 off-track. Seed 2 (load
   1.3 -> 2.0): p50 8.9, p99 **16.3 ms**, **1** dropped (tick 17792: 33.6 ms, pipeline CPU 31.6
   ms: a tick with more work, not waiting), MAE 0.839 cm. p99 <= 20 ms: met in both with a 4 ms
-  margin; 0 dropped: met in one of two.
+  margin; 0 dropped: met in one of two. Seed 3 at de096ec (+ the side cameras' paint test;
+  load 1.0 -> 1.9): p50 9.3, p99 **17.8 ms**, **6** dropped (pipeline CPU 35-68 ms in five
+  of them: searching ticks), MAE 0.824 cm. So p99 15.7-17.8 ms over three seeds, dropped 0-6.
 * What the remaining over-period ticks are (ten minutes of seed 2 tick by tick, instrumented,
   3 over the period): searching ticks with 8-11 marking fits, most of them candidates whose
   marking is found but not straight (1.7-1.9 ms each, rejected after pass 1), and ticks where

@@ -84,6 +84,13 @@ with the ATE targets met (kitti06 0.0232 m <= 0.024, the default's draw; median 
 the starts x widths grid above; renders 0.012-0.031 % <= 0.1 %). CPU 80-98 ms/frame: a
 machine whose second core is busy will not make 60 ms.
 
+Fifth session (2026-12-18, 18:10-18:13 UTC, load 1.0-2.5: the bench's own threads, nothing
+else of ours running), same code path: kitti06 0-50, 3 runs: 0.0232 m, CPU 91 / 83 / 87,
+wall 52 / 47 / 48 ms/frame; s21 0.031 % 58 ms, s22 0.012 % 50, s23 0.012 % 52, s24 0.017 %
+48, s26 0.014 % 49 (revisits and false loops as above). Over the two quiet sessions: 45-58 ms
+per frame wall; the fourth session's busy-host run (15:55 UTC, load ~2 from other sessions,
++40 % CPU per frame for the same work) 64-72 ms on kitti06.
+
 Commands (the lead's figure and the cheaper front end):
 
     .venv/bin/python bench/offline_bench.py --only kitti06 --repeat 3

@@ -61,6 +61,11 @@ loops), 5 solves alternating: optimise() 0.86 s wall = CPU (0.85-0.95), 10 itera
 down-weighted, 1 true. Target <= 1 s: met on the unshared machine (the third session's 1.00 s
 was at load 1.3-1.8).
 
+Fifth session, 18:09 UTC (load 1.0), laps 5000, 5 solves: optimise() 0.87 s (0.83-1.04), bare
+LM 0.83 s (0.82-0.88), ratio 1.06 (0.97-1.22), 10 iterations, ATE 5.84 -> 0.10 m, 90/90 wrong
+loops down-weighted. The busy-host run of the fourth session (15:55 UTC, other sessions on the
+host): 1.04 s (0.92-1.19).
+
 Before (same day, load 15-37): laps 1000 0.40 / 0.09; laps 5000 2.68 / 1.18; laps 20000
 (3901+390) 31.0 / 24.9 (not rerun after the change); KITTI 00 0.82 / 0.41. ISAM2 fed vertex by
 vertex, 1000 poses: 4.35 s CPU (1224 updates).
