@@ -133,7 +133,11 @@ def test_drive_sim_cli_report_plot_and_recording(tmp_path: Path) -> None:
         assert k in r
     assert r["steer_method"] == "intercept" and png.stat().st_size > 10_000
     src = open_source(rec, cam="left")
-    assert len(src) == r["ticks"] == r["recording"]["ticks"]
+    # every tick is recorded; a camera's image only on the ticks its grabber had a frame for
+    # (on a loaded machine the side cameras' first frames can come a few ticks after the first
+    # tick: a CI run had 35 left images in 39 ticks)
+    assert r["recording"]["ticks"] == r["ticks"]
+    assert r["ticks"] // 2 <= len(src) <= r["ticks"]
     assert src.controls["throttle"][-1] > 0
 
 
