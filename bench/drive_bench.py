@@ -48,6 +48,11 @@ Fifth session (2026-12-18), on a quiet host (load 0.5-2.1: the bench itself):
   margin; 0 dropped: met in one of two. Seed 3 at de096ec (+ the side cameras' paint test;
   load 1.0 -> 1.9): p50 9.3, p99 **17.8 ms**, **6** dropped (pipeline CPU 35-68 ms in five
   of them: searching ticks), MAE 0.824 cm. So p99 15.7-17.8 ms over three seeds, dropped 0-6.
+  Seed 3 tick by tick (instrumented, 3 over the period): the two worst (61.5 and 47.2 ms CPU)
+  are ticks where one side is not found at all ("no marking along 12 candidate lines"): the
+  band search runs to ``max_fits``, then the followed line and the border-piece search, 22
+  marking fits in one tick. A bound on that (fewer candidates for a side the previous frame
+  did not have either) would change detections and was not measured.
 * What the remaining over-period ticks are (ten minutes of seed 2 tick by tick, instrumented,
   3 over the period): searching ticks with 8-11 marking fits, most of them candidates whose
   marking is found but not straight (1.7-1.9 ms each, rejected after pass 1), and ticks where
