@@ -467,7 +467,7 @@ FOLLOW_REFIT_PX = 2.0  # a followed line's fit is not measured a second time whe
 #                      within this of the previous frame's line (see ridge.fit_marking):
 #                      rendered 10 fps recordings as sequences, F1 / precision identical at 2
 #                      and 3 px, lost at 4 (circuit 0.8883 -> 0.8852); main-thread CPU per
-#                      closed-loop tick p50 8.9 -> 7.8 ms at 2 px
+#                      closed-loop tick p50 8.7 -> 7.3 ms over two simulated minutes
 
 
 def _same_marking(a: Segment, b: Segment, width: int) -> bool:

@@ -68,14 +68,10 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--plot", default=None, help="report plot PNG (simulation)")
     add_overwrite_option(p)
     # the project's settings scheme: --preset (lane), --config FILE.toml ([drive], [lane]),
-    # --set drive.halt_brake=0.8 / --set lane.canny_low=60 (bare keys mean [drive]).
-    # --preset is defined here (not by add_config_options) because its default depends on the
-    # track: kart, or auto on indoor tracks (filled in by drive_main)
-    p.add_argument("--preset", default=None, metavar="NAME|FILE",
-                   help=f"settings preset: a name ({', '.join(preset_names())}) or a TOML file "
-                        "of the --config shape (lane settings; default kart, auto on indoor "
-                        "tracks)")
-    add_config_options(p, "drive")
+    # --set drive.halt_brake=0.8 / --set lane.canny_low=60 (bare keys mean [drive]); the lane
+    # preset's default depends on the track (kart, or auto indoors): drive_main fills it in
+    add_config_options(p, "drive", presets=True, preset_names=preset_names(),
+                       preset_note=" (lane settings; default kart, auto on indoor tracks)")
     return p
 
 
@@ -92,7 +88,6 @@ def drive_main(argv: list[str]) -> int:
 
     indoor = bool(args.sim) and is_indoor(args.track)
     if indoor:
-
         parse_indoor(args.track, args.seed)   # a bad style or seed: one line naming it
     if args.preset is None:
         args.preset = "auto" if indoor else "kart"

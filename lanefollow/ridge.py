@@ -603,7 +603,7 @@ def _fit_marking(prep: Prepared, angle: float, x_ref: float, y_ref: float, cfg: 
         lo, hi = (a0, a1) if a0[1] >= a1[1] else (a1, a0)
         if float(np.hypot(*(lo - p0))) < 0.5 and float(np.hypot(*(hi - p1))) < 0.5:
             break
-        if max(abs(float((pb - p0) @ n)), abs(float((pt - p0) @ n))) < refit_px:
+        if refit_px > 0 and max(abs(float((pb - p0) @ n)), abs(float((pt - p0) @ n))) < refit_px:
             break  # the fit lies along the measured line: its profiles were square to it
         new_angle = math.atan2(hi[0] - lo[0], lo[1] - hi[1])
         seg = clip_line(new_angle, float(lo[0] - (y_ref - lo[1]) * math.tan(new_angle)), y_ref,

@@ -11,7 +11,7 @@ map has no unit. Loop edges carry the robust kernel.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from mapping import MapError
 from mapping.config import MapConfig
 from mapping.loops import LoopClosure
 from mapping.posegraph import PoseGraph, PoseGraphResult, information, optimise, relative
+from vo.evaluate import apply_similarity, umeyama
 
 
 @dataclass(frozen=True)
@@ -100,10 +101,6 @@ def anchored(g: PoseGraph, idx: np.ndarray, xyz: np.ndarray, sigma: np.ndarray) 
     The move is the similarity (rigid for an SE(3) graph, whose scale is metric already) that
     fits the vertices' positions onto ``xyz``, so the optimiser starts near the priors rather
     than in the VO's own frame; the relative measurements are unchanged by it."""
-    from dataclasses import replace
-
-    from vo.evaluate import apply_similarity, umeyama
-
     idx = np.asarray(idx, dtype=np.int64)
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     if len(idx) < 3:

@@ -89,18 +89,20 @@ def parse_frames(text: str) -> slice:
 
 def add_config_options(p: argparse.ArgumentParser, section: str | None = None,
                        presets: bool = False, default_preset: str | None = None,
-                       preset_names: Iterable[str] = ()) -> None:
+                       preset_names: Iterable[str] = (), preset_note: str = "") -> None:
     """``--config FILE.toml`` (repeatable), ``--set section.key=value`` (repeatable) and, with
     ``presets``, ``--preset NAME|FILE``: the project-wide settings options (:mod:`vo.settings`).
     ``section`` is the command's own config section: ``--set key=value`` and keys outside any
     table of a ``--config`` file mean that section. Build the config with
-    :func:`config_from_args`."""
+    :func:`config_from_args`. ``preset_note`` ends the ``--preset`` help (a command whose
+    default preset is decided later says so there)."""
     own = f" (bare keys mean [{section}])" if section else ""
     if presets:
         names = ", ".join(preset_names) or "`kartvo config presets` lists them"
         p.add_argument("--preset", default=default_preset, metavar="NAME|FILE",
                        help=f"settings preset: a name ({names}) or a TOML file of the --config "
-                            "shape" + (f" (default {default_preset})" if default_preset else ""))
+                            "shape" + (f" (default {default_preset})" if default_preset else "")
+                            + preset_note)
     p.add_argument("--config", action="append", default=[], metavar="FILE.toml",
                    help="settings file, one table per package ([vo], [lane], [retrieval], "
                         f"[map], [drive]){own}; repeatable, later files win")

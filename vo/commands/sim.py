@@ -69,7 +69,6 @@ def _render(argv: list[str]) -> int:
     if args.speed is None:
         args.speed = 1.0 if indoor else 2.0
     if indoor:
-
         parse_indoor(args.track, args.seed)   # a bad style or seed: one line naming it
     if args.frames is not None and args.frames <= 0:
         raise VOError(f"--frames must be positive, got {args.frames}")
