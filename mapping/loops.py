@@ -24,6 +24,7 @@ import numpy as np
 
 from mapping import MapError
 from mapping.config import MapConfig
+from vo.pose import skew
 
 
 @dataclass(frozen=True)
@@ -208,14 +209,6 @@ def _umeyama_batch(src: np.ndarray, dst: np.ndarray
     return R, t, s
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) cross-product matrices of (n, 3) vectors."""
-    S = np.zeros((len(v), 3, 3))
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return S
-
-
 def _proj_jac(K: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixels of camera points P (n, 3) and d(pixel)/dP (n, 2, 3)."""
     z = np.maximum(P[:, 2], 1e-9)
@@ -260,9 +253,9 @@ def refine_similarity(R: np.ndarray, t: np.ndarray, s: float, Pa: np.ndarray, Pb
     for _ in range(iterations):
         q, Ja, u_, pb, Jb = parts
         # d pa / d(w, dt, sigma) = [-[q]x, I, q]; d pb / d(...) = [R^T [u]x / s, -R^T / s, -pb]
-        Da = np.concatenate([-_skew(q), np.broadcast_to(np.eye(3), (n, 3, 3)), q[:, :, None]],
+        Da = np.concatenate([-skew(q), np.broadcast_to(np.eye(3), (n, 3, 3)), q[:, :, None]],
                             axis=2)
-        Db = np.concatenate([R.T[None] @ _skew(u_) / s, np.broadcast_to(-R.T / s, (n, 3, 3)),
+        Db = np.concatenate([R.T[None] @ skew(u_) / s, np.broadcast_to(-R.T / s, (n, 3, 3)),
                              -pb[:, :, None]], axis=2)
         J = np.concatenate([(Ja @ Da).reshape(-1, 7), (Jb @ Db).reshape(-1, 7)])
         a = np.abs(r)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vo.pose import skew
 from vo.threads import one_blas_thread
 
 
@@ -190,8 +191,7 @@ def _bundle_adjust(prob: BAProblem, K: np.ndarray, iterations: int,
             # t' = t - [t]x w + v under T <- exp(w, v) T: Jacobian [-[t]x, I] / sigma
             for c in pri:
                 t = poses[c, :3, 3]
-                tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-                Jp = np.hstack((-tx, eye3)) / prob.prior_sigma
+                Jp = np.hstack((-skew(t), eye3)) / prob.prior_sigma
                 rp = (t - prob.prior_t[c]) / prob.prior_sigma
                 U[vidx[c]] += Jp.T @ Jp
                 gc[vidx[c]] -= Jp.T @ rp

@@ -30,6 +30,16 @@ def inv_T(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` (``skew(v) @ u == cross(v, u)``) of a 3-vector, or the
+    (n, 3, 3) stack of them for (n, 3) vectors."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
 def bearings(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Unit rays (N×3) through undistorted pixels."""
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
@@ -94,8 +104,7 @@ def epipolar_errors_px(T_21: np.ndarray, p1: np.ndarray, p2: np.ndarray,
     t = T_21[:3, 3]
     if np.linalg.norm(t) < 1e-12:
         return np.zeros(len(p1))
-    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    E = tx @ T_21[:3, :3]
+    E = skew(t) @ T_21[:3, :3]
     x1 = bearings(p1, K)
     x2 = bearings(p2, K)
     x1 = x1 / x1[:, 2:]
@@ -275,8 +284,7 @@ def _signed_sampson_px(T_21: np.ndarray, x1: np.ndarray, x2: np.ndarray, f: floa
     """Signed Sampson distance (pixels at focal ``f``) of normalised points ``x1`` -> ``x2``
     (N×3, z = 1) to the epipolar geometry of ``T_21``."""
     t = T_21[:3, 3]
-    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    E = tx @ T_21[:3, :3]
+    E = skew(t) @ T_21[:3, :3]
     Ex1 = x1 @ E.T
     Etx2 = x2 @ E
     num = np.einsum("ij,ij->i", x2, Ex1)
