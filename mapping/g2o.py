@@ -15,6 +15,14 @@ Monocular (Sim(3)) graphs use this project's variant, one more value for the sca
 Edges between consecutive vertex ids are odometry; any other edge is a loop (it gets the robust
 kernel), unless a comment line ``# kartvo odometry i j`` (which this writer adds for such edges,
 e.g. covisibility edges of a keyframe graph; g2o and GTSAM skip comments) marks it as odometry.
+Position priors (a geo-tagged map's positions, see :func:`mapping.closure.anchored`) are g2o's
+``EdgeSE3XYZPrior`` lines, with the identity offset parameter they refer to written once::
+
+    PARAMS_SE3OFFSET 0 0 0 0 0 0 0 1
+    EDGE_SE3_XYZ_PRIOR id 0 x y z  I11 I12 I13 I22 I23 I33     (world position, information)
+
+(in Sim(3) files too: the prior is on the vertex's world position ``t``). The reader takes
+isotropic information only (``1 / sigma^2`` on the diagonal), the form the graphs carry.
 ``FIX id`` lines are accepted (the smallest vertex id is the gauge anyway); ``#`` starts
 a comment. Anything else — 2-D types, unknown tags, wrong value counts, NaN, edges to missing
 vertices, non-positive-definite information, disconnected graphs — is a :class:`MapError` naming
@@ -34,6 +42,8 @@ from vo.trajectory import quat_to_rot, rot_to_quat
 
 _VERTEX = {"VERTEX_SE3:QUAT": False, "VERTEX_SIM3:QUAT": True}
 _EDGE = {"EDGE_SE3:QUAT": False, "EDGE_SIM3:QUAT": True}
+_PRIOR = "EDGE_SE3_XYZ_PRIOR"
+_OFFSET = "PARAMS_SE3OFFSET"
 _KNOWN_2D = ("VERTEX_SE2", "EDGE_SE2", "VERTEX_XY", "EDGE_SE2_XY", "VERTEX_SIM3:EXPMAP",
              "EDGE_SIM3:EXPMAP", "VERTEX_TRACKXYZ", "EDGE_SE3_TRACKXYZ")
 
@@ -95,6 +105,8 @@ def read_g2o(path: str | Path) -> PoseGraph:
     vscales: list[float] = []
     edges: list[tuple[int, int, np.ndarray, float, np.ndarray, int]] = []
     marked: set[tuple[int, int]] = set()
+    priors: list[tuple[int, list[float], float, int]] = []
+    offsets: set[int] = set()
     for lineno, raw in enumerate(text.splitlines(), 1):
         if raw.startswith("# kartvo odometry "):
             t = raw.split()
@@ -146,6 +158,31 @@ def read_g2o(path: str | Path) -> PoseGraph:
             info = _upper_to_full(vals[off:], d)
             p = _perm(d)
             edges.append((a, b, T, s, info[np.ix_(p, p)], lineno))
+        elif tag == _OFFSET:
+            if len(tok) - 1 != 8:
+                raise MapError(f"line {lineno}: {tag} needs 8 values, got {len(tok) - 1}", path)
+            off = _floats(tok[2:], path, lineno)
+            if not np.allclose(off, [0, 0, 0, 0, 0, 0, 1], atol=1e-9):
+                raise MapError(f"line {lineno}: only the identity {tag} is supported (a prior "
+                               "on the camera's own position)", path)
+            offsets.add(_id(tok[1], path, lineno))
+        elif tag == _PRIOR:
+            if len(tok) - 1 != 11:
+                raise MapError(f"line {lineno}: {tag} needs 11 values, got {len(tok) - 1}",
+                               path)
+            v, par = _id(tok[1], path, lineno), _id(tok[2], path, lineno)
+            vals = _floats(tok[3:], path, lineno)
+            if not all(np.isfinite(vals)):
+                raise MapError(f"line {lineno}: prior values are not finite (NaN or inf)", path)
+            info = _upper_to_full(vals[3:], 3)
+            w = info[0, 0]
+            if not (w > 0 and np.allclose(info, w * np.eye(3), rtol=1e-6, atol=0.0)):
+                raise MapError(f"line {lineno}: {tag} information must be isotropic (equal "
+                               "positive diagonal, zero off-diagonal)", path)
+            if par not in offsets:
+                raise MapError(f"line {lineno}: {tag} refers to parameter {par}, which no "
+                               f"earlier {_OFFSET} line defines", path)
+            priors.append((v, vals[:3], float(1.0 / np.sqrt(w)), lineno))
         elif tag == "FIX":
             continue
         elif tag.startswith(("VERTEX", "EDGE")) or tag in _KNOWN_2D:
@@ -179,9 +216,17 @@ def read_g2o(path: str | Path) -> PoseGraph:
                                "file does not define", path)
         ei[k], ej[k], eT[k], es[k], einfo[k] = row[a], row[b], T, s, info
         eloop[k] = abs(a - b) != 1 and (a, b) not in marked
+    for v, _, _, lineno in priors:
+        if v not in row:
+            raise MapError(f"line {lineno}: position prior on vertex {v}, which the file does "
+                           "not define", path)
+    pi = np.array([row[v] for v, _, _, _ in priors], dtype=np.int64)
+    pxyz = np.array([x for _, x, _, _ in priors], dtype=np.float64).reshape(-1, 3)
+    psig = np.array([sg for _, _, sg, _ in priors], dtype=np.float64)
     try:
         return PoseGraph(ids=ids, poses=poses, scales=scales, edge_i=ei, edge_j=ej, edge_T=eT,
-                         edge_s=es, edge_info=einfo, edge_loop=eloop, sim3=sim3)
+                         edge_s=es, edge_info=einfo, edge_loop=eloop, sim3=sim3,
+                         prior_i=pi, prior_xyz=pxyz, prior_sigma=psig)
     except MapError as e:                    # the same check, with the file's name
         raise MapError(e.message, path) from None
 
@@ -222,4 +267,10 @@ def write_g2o(path: str | Path, g: PoseGraph, poses: np.ndarray | None = None,
             raise MapError(f"loop edge {a}-{b} joins consecutive ids: g2o files cannot mark it",
                            path)
         lines.append(f"{etag} {a} {b} " + " ".join(_fmt(v) for v in vals))
+    if len(g.prior_i):
+        lines.append(f"{_OFFSET} 0 0 0 0 0 0 0 1")
+        for v, xyz, sig in zip(g.prior_i, g.prior_xyz, g.prior_sigma, strict=True):
+            w = 1.0 / (float(sig) * float(sig))
+            vals = [*xyz, w, 0.0, 0.0, w, 0.0, w]
+            lines.append(f"{_PRIOR} {int(g.ids[v])} 0 " + " ".join(_fmt(x) for x in vals))
     return atomic_write_text(path, "\n".join(lines) + "\n")

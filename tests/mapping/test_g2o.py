@@ -192,3 +192,78 @@ def test_non_consecutive_odometry_edges_keep_their_kind(tmp_path: Path):
     np.testing.assert_array_equal(back.edge_loop, h.edge_loop)
     gg, _ = gtsam.readG2o(str(f), True)
     assert gg.size() == len(h.edge_i)
+
+
+def _with_priors(g, every: int = 5, sigma: float = 0.3, seed: int = 1):
+    """``g`` with position priors on every ``every``-th vertex (noisy true-ish positions)."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(seed)
+    idx = np.arange(0, len(g.ids), every, dtype=np.int64)
+    xyz = g.poses[idx, :3, 3] + rng.normal(0, 0.1, (len(idx), 3))
+    sig = np.full(len(idx), sigma) * (1 + 0.5 * (idx % 2))
+    return replace(g, prior_i=idx, prior_xyz=xyz, prior_sigma=sig)
+
+
+@pytest.mark.parametrize("sim3", [False, True])
+def test_position_priors_round_trip_and_optimise_alike(tmp_path: Path, sim3: bool):
+    """Map positions given as priors (``kartvo odometry --map --loop-closure``) survive the
+    file: g2o's EDGE_SE3_XYZ_PRIOR lines, and the read graph optimises to the same poses."""
+    g = _with_priors(_square_loop(sim3=sim3, noise=0.05)[0])
+    f = write_g2o(tmp_path / "g.g2o", g)
+    text = f.read_text()
+    assert text.count("EDGE_SE3_XYZ_PRIOR ") == len(g.prior_i) == 8
+    assert text.count("PARAMS_SE3OFFSET 0 ") == 1
+    h = read_g2o(f)
+    np.testing.assert_array_equal(h.prior_i, g.prior_i)
+    np.testing.assert_allclose(h.prior_xyz, g.prior_xyz, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(h.prior_sigma, g.prior_sigma, rtol=1e-8)
+    a, b = optimise(g), optimise(h)
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-6)
+    # the priors act: without them the optimised positions differ
+    from dataclasses import replace
+
+    c = optimise(replace(h, prior_i=h.prior_i[:0], prior_xyz=h.prior_xyz[:0],
+                         prior_sigma=h.prior_sigma[:0]))
+    assert np.abs(c.poses[:, :3, 3] - a.poses[:, :3, 3]).max() > 0.01
+
+
+def test_gtsam_reads_our_se3_file_with_priors(tmp_path: Path):
+    """The prior lines are g2o's own type (EdgeSE3XYZPrior with an identity offset)."""
+    import gtsam
+
+    g = _with_priors(_square_loop(noise=0.05)[0])
+    write_g2o(tmp_path / "p.g2o", g)
+    gg, vv = gtsam.readG2o(str(tmp_path / "p.g2o"), True)
+    assert vv.size() == len(g.ids) and gg.size() >= len(g.edge_i)
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda L: [ln for ln in L if not ln.startswith("PARAMS_SE3OFFSET")],
+     "refers to parameter 0, which no earlier PARAMS_SE3OFFSET"),
+    (lambda L: [ln.replace("PARAMS_SE3OFFSET 0 0 0 0", "PARAMS_SE3OFFSET 0 0.5 0 0")
+                for ln in L], "only the identity PARAMS_SE3OFFSET"),
+    (lambda L: [_prior_info(ln, "4 0 0 9 0 9") for ln in L], "must be isotropic"),
+    (lambda L: [_prior_info(ln, "4 0.1 0 4 0 4") for ln in L], "must be isotropic"),
+    (lambda L: [_prior_info(ln, "0 0 0 0 0 0") for ln in L], "must be isotropic"),
+    (lambda L: [_prior_info(ln, "4 0 0 4 0") for ln in L], "needs 11 values"),
+    (lambda L: L + ["EDGE_SE3_XYZ_PRIOR 99 0 1 2 3 1 0 0 1 0 1"],
+     "prior on vertex 99, which the file does not define"),
+    (lambda L: L + ["EDGE_SE3_XYZ_PRIOR 1 0 nan 2 3 1 0 0 1 0 1"], "not finite"),
+])
+def test_bad_prior_lines_are_one_clear_error(tmp_path: Path, mutate, message):
+    g = _with_priors(_square_loop(n_side=3)[0], every=4)
+    write_g2o(tmp_path / "ok.g2o", g)
+    lines = (tmp_path / "ok.g2o").read_text().splitlines()
+    bad = tmp_path / "bad.g2o"
+    bad.write_text("\n".join(mutate(lines)) + "\n")
+    with pytest.raises(MapError, match=message) as e:
+        read_g2o(bad)
+    assert str(bad) in str(e.value)
+
+
+def _prior_info(line: str, info: str) -> str:
+    """A prior line with its information values replaced."""
+    if not line.startswith("EDGE_SE3_XYZ_PRIOR"):
+        return line
+    return " ".join(line.split()[:6] + info.split())

@@ -136,7 +136,8 @@ def test_odometry_map_and_loop_closure_hold_the_graph_to_the_map(built: Path, re
 
     gt = open_source(rec, cam="centre").groundtruth.positions
     errs = {}
-    for name, extra in (("map", []), ("priors", ["--loop-closure"]),
+    graphs = tmp_path / "graphs"
+    for name, extra in (("map", []), ("priors", ["--loop-closure", "--save-graph", str(graphs)]),
                         ("graph", ["--loop-closure", "--set", "map.map_priors=false"])):
         out = tmp_path / f"{name}.txt"
         assert kartvo(["odometry", str(rec), "--map", str(built), "-o", str(out), "-q",
@@ -150,3 +151,13 @@ def test_odometry_map_and_loop_closure_hold_the_graph_to_the_map(built: Path, re
     # (a 300-feature map of 12 frames), graph alone 0.541 m (no loop: the VO refitted to the
     # map's frame), with the priors 0.342 m (0.63 x)
     assert errs["priors"] <= 0.85 * min(errs["map"], errs["graph"]), errs
+    # the saved graph carries the priors: optimising the file again gives the same keyframes
+    from mapping.config import MapConfig
+    from mapping.g2o import read_g2o
+    from mapping.posegraph import optimise
+
+    g = read_g2o(graphs / "graph_initial.g2o")
+    assert len(g.prior_i) >= 3
+    again = optimise(g, MapConfig()).poses
+    saved = read_g2o(graphs / "graph_optimised.g2o").poses
+    np.testing.assert_allclose(again[:, :3, 3], saved[:, :3, 3], atol=1e-5)
