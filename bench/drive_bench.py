@@ -58,6 +58,15 @@ Fifth session (2026-12-18), on a quiet host (load 0.5-2.1: the bench itself):
   marking is found but not straight (1.7-1.9 ms each, rejected after pass 1), and ticks where
   the same fits take twice their usual CPU (6-8 ms a fit, Hough 4-6 ms instead of 2.4: the
   host's other jobs slowing the core, thread CPU included).
+* A bound on the marking fits per frame (sixth session, measured and not adopted): the
+  controller's detector (prior_first) stopping a frame's search after N fits over both sides
+  (a side not found by then stays empty for that frame). Ten simulated minutes have few such
+  ticks (seed 3: 10 of 18 001 with 8 or more fits, 4 with 12 or more; seed 2: 6 and 0), but the
+  rendered 10 fps recordings as sequences lose detections at every bound tried: F1 at N = 6 /
+  8 / 10 / 12 / no bound, ccw-edge 0.9921 throughout, cw-zigzag 0.9802 / 0.9822 / 0.9882 /
+  0.9902 / 0.9922, circuit 0.7921 / 0.8311 / 0.8497 / 0.8580 / 0.8883 (its searches find the
+  boundary again after up to 41 fits). The over-period ticks of seed 2 had 4-9 fits, so a
+  bound that removes them (~6) costs the circuit 0.10 F1.
 * ``random --runs 50 --seconds 6 --blind-at 0.3`` at 77e9e16 + the side cameras' paint test
   (lanefollow.offtrack): 0 off-track events, max deviation 38.0 cm (the start), late MAE median
   0.92 cm, the off-track module acted while blind in 16 of 50 runs, 0 halted.
