@@ -103,7 +103,8 @@ def initialise(vo: MonocularVO, frame: int, ts: float, ob: Observation,
             ids = vo.map.add(Xw, None if kf.desc is None else kf.desc[ob.kf_i[sel]])
             kf.pids[ob.kf_i[sel]] = ids
             vo.initialised = True
-            if not vo._last_T or vo._last_T[-1][0] < kf.frame:
+            last = vo.motion.last_frame
+            if last is None or last < kf.frame:
                 vo._remember(kf.frame, kf.T_cw)     # a velocity for the prediction
             vo._remember(frame, T)
             new = vo._new_keyframe(frame, T, ob, image, np.flatnonzero(inl), kf)

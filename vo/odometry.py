@@ -27,20 +27,13 @@ from vo.config import VOConfig
 from vo.features import _to_gray
 from vo.frontend import PreparedFrame, make_frontend
 from vo.ground import metric_trajectory
-from vo.guided import match_by_projection
+from vo.keyframes import KeyframeLinks, KeyframeThresholds, keyframe_reasons
 from vo.localmap import LocalBA, attach_points, window_ids
 from vo.mapinit import initialise
-from vo.pose import (
-    inv_T,
-    make_T,
-    refine_pose,
-    refine_pose_two_view,
-    relative_pose,
-    rotation_parallax,
-    scaled_motion,
-    solve_pnp,
-    triangulate,
-)
+from vo.maptrack import search_by_projection, track_motion_model
+from vo.motion import MotionModel
+from vo.pose import inv_T, rotation_parallax, solve_pnp
+from vo.recovery import recover
 from vo.roadscale import RoadTracks
 from vo.threads import one_blas_thread, opencv_threads, prefetch
 from vo.trajectory import Trajectory
@@ -57,8 +50,10 @@ class MonocularVO:
 
     The orchestrator: correspondences come from the front end (:mod:`vo.frontend`), the map
     starts in :mod:`vo.mapinit`, keyframe points and the bundle adjustment are in
-    :mod:`vo.localmap`, the camera-height road tracks in :mod:`vo.roadscale`; PnP tracking,
-    the motion model, recovery and the keyframe decision are here.
+    :mod:`vo.localmap`, the motion model in :mod:`vo.motion`, tracking by projection in
+    :mod:`vo.maptrack`, recovery in :mod:`vo.recovery`, the keyframe decision and links in
+    :mod:`vo.keyframes`, the camera-height road tracks in :mod:`vo.roadscale`. Here: the PnP
+    against the keyframe, filled frames and map restarts, and making keyframes.
     """
 
     def __init__(self, camera: PinholeCamera, config: VOConfig | None = None) -> None:
@@ -74,8 +69,7 @@ class MonocularVO:
         self.initialised = False
         self.records: list[FrameRecord] = []
         self.stats = VOStats()
-        # (frame, timestamp, T_cw) of the last tracked frames
-        self._last_T: list[tuple[int, float, np.ndarray]] = []
+        self.motion = MotionModel()  # the last tracked frames' poses
         self._ts = float("nan")      # timestamp of the frame being processed
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # before the map exists
         self._init_depth = 10.0      # median depth (map units) given to a new map
@@ -83,14 +77,11 @@ class MonocularVO:
         # (speed, in time?) before the last map restart, until the new map has its scale
         self._restart_speed: tuple[float, bool] | None = None
         self._map_start = 0          # first keyframe id of the current map (after a restart)
-        # per keyframe id: the index of each feature's match in the keyframe before (-1: none)
-        self._links: dict[int, np.ndarray] = {}
+        self.links = KeyframeLinks(cfg.tri_older_keyframes)
         f = 0.5 * (camera.fx + camera.fy)
         self._init_par_px = cfg.parallax_px(cfg.init_parallax_deg, f)
         self._init_fading_px = cfg.parallax_px(cfg.init_parallax_fading_deg, f)
-        self._kf_par_px = cfg.parallax_px(cfg.kf_parallax_deg, f)
-        self._kf_min_par_px = cfg.parallax_px(cfg.kf_min_parallax_deg, f)
-        self._kf_thin_par_px = cfg.parallax_px(cfg.kf_thin_parallax_deg, f)
+        self._kf_thr = KeyframeThresholds.from_config(cfg, f)
         self._kf_hooks: list[Callable[[MonocularVO, Keyframe], None]] = []
         self.ba = LocalBA(cfg, self.K)
         self.road = RoadTracks(camera)   # camera height: road corners, frame to frame
@@ -195,10 +186,15 @@ class MonocularVO:
         else:
             # too few of the keyframe's map points: the window's points, found by projection
             # from the constant-velocity prediction (descriptor modes)
-            found = self._track_motion_model(frame, ob)
+            found = None
+            if self.matcher is not None and self.motion.has_velocity:
+                found = track_motion_model(self._predict(frame), ob, self.map,
+                                           self._search_window(), self.K, self.camera.size,
+                                           cfg)
             if found is None:
                 return self._recover(frame, ts, ob, image)
             T, n_seen = found
+            log.debug("frame %d: tracked by the motion model (%d map points)", frame, n_seen)
             good = ~has
             good[np.isin(ob.cur_idx, ob.extra_cur)] = False    # those now have a map point
         self.frontend.filter_unmapped(good, T, kf, ob, self.K)
@@ -206,70 +202,41 @@ class MonocularVO:
             good[mapped_ok] = True                          # PnP inliers + not-yet-mapped
         sel = np.flatnonzero(good)
         if pnp.ok and self.matcher is not None and cfg.search_radius_px > 0:
-            T, n_seen = self._search_by_projection(T, ob, pids[mapped_ok], mapped_ok)
+            T, n_seen = search_by_projection(T, ob, pids[mapped_ok], mapped_ok, self.map, kf,
+                                             self._search_window(), self.K, self.camera.size,
+                                             cfg)
         self._remember(frame, T)
         R_rel = T[:3, :3] @ kf.T_cw[:3, :3].T
         par = float(np.median(rotation_parallax(kf.xy[ob.kf_i], ob.p_cur, R_rel, self.K)))
-        # point-count / gap rules wait for enough parallax to triangulate new points
-        enough = par >= self._kf_min_par_px
-        critical = n_seen < cfg.kf_critical_points
-        if self._kf_thin_par_px > 0 and n_seen < cfg.kf_min_points:
-            # thin map: the point-count rules wait for the parallax that triangulates
-            # (kf_thin_parallax_deg), unless PnP is about to fail
-            enough = par >= self._kf_thin_par_px
-            critical = n_seen < cfg.kf_thin_critical_points or (critical and enough)
-        n_trk = len(sel)
-        why = [enough and n_seen < cfg.kf_min_tracked_ratio * max(kf.n_points, 1),
-               enough and n_seen < cfg.kf_min_points, par > self._kf_par_px,
-               enough and frame - kf.frame >= cfg.kf_max_gap,
-               self.frontend.too_few_tracks(n_trk, enough),
-               critical]
+        why = keyframe_reasons(par, n_seen, len(sel), frame - kf.frame, kf.n_points,
+                               self._kf_thr, cfg, self.frontend.too_few_tracks)
         self.stats.kf_reasons.append(why)
-        make_kf = any(why)
-        if make_kf:
+        if any(why):
             new = self._new_keyframe(frame, T, ob, image, sel, kf)
             if new is not None:
                 return FrameRecord(new.id, np.eye(4), ts, "keyframe", n_seen, nb, na)
         self.frontend.keep(ob, sel)
         return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "tracked", n_seen, nb, na)
 
-    def _search_by_projection(self, T: np.ndarray, ob: Observation, pids_in: np.ndarray,
-                              corr_in: np.ndarray) -> tuple[np.ndarray, int]:
-        """More 3D-2D matches: project the window's map points with the PnP pose and match
-        them to this frame's unmatched features within ``search_radius_px``; refine the pose.
-
-        Sets ``ob.extra_cur`` / ``ob.extra_pid`` (kept if the frame becomes a keyframe).
-        Returns the refined pose and the number of inlier map points.
-        """
-        cfg = self.cfg
-        ids = self.window_ids(max(cfg.ba_window, 3, cfg.local_map_keyframes))
-        cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
-        cand = cand[self.map.valid(cand)]
-        cand = np.setdiff1d(cand, pids_in)
-        free = np.ones(len(ob.feats_u), dtype=bool)
-        if self.cfg.fuse:
-            # features matched to the keyframe without a map point may be an older point
-            # whose track broke (found here: linked instead of triangulated again)
-            free[ob.cur_idx[self.map.valid(self.kf.pids[ob.kf_i])]] = False
-        else:
-            free[ob.cur_idx] = False
-        fidx = np.flatnonzero(free)
-        if len(cand) == 0 or len(fidx) == 0 or self.map.desc is None:
-            return T, len(pids_in)
-        f, c = match_by_projection(T, self.map.xyz[cand], self.map.desc[cand],
-                                   ob.feats_u[fidx], ob.feats.descriptors[fidx], self.K,
-                                   self.camera.size, cfg.search_radius_px, ob.max_dist)
-        if len(f) == 0:
-            return T, len(pids_in)
-        cur, pid = fidx[f], cand[c]
-        X = np.vstack((self.map.xyz[pids_in], self.map.xyz[pid]))
-        uv_all = np.vstack((ob.p_cur[corr_in], ob.feats_u[cur]))
-        T2, inl = refine_pose(T, X, uv_all, self.K, cfg.pnp_threshold_px)
-        if inl.sum() < len(pids_in) * 0.8:                # refinement made things worse
-            return T, len(pids_in)
-        extra_inl = inl[len(pids_in):]
-        ob.extra_cur, ob.extra_pid = cur[extra_inl], pid[extra_inl]
-        return T2, int(inl.sum())
+    def _recover(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
+        """PnP failed: the pose from :func:`vo.recovery.recover`; the keyframe kept (rotation)
+        or the frame made a keyframe; filled if nothing was recovered."""
+        kf = self.kf
+        got = recover(ob, kf, self._predict(frame), self.map, self.K, self.cfg, frame)
+        if got is None:
+            return self._filled(ts, ob.n_before, ob.n_after, ob, image)
+        self._remember(frame, got.T)
+        if got.keep_keyframe:
+            self.frontend.keep(ob)
+            return FrameRecord(kf.id, got.T @ inv_T(kf.T_cw), ts, "rotation", got.n_inliers,
+                               ob.n_before, ob.n_after)
+        new = self._new_keyframe(frame, got.T, ob, image, np.flatnonzero(got.inliers), kf)
+        if new is None:
+            return self._filled(ts, ob.n_before, ob.n_after)
+        log.debug("frame %d: PnP failed, recovered from the essential matrix (%s)", frame,
+                  got.kind)
+        return FrameRecord(new.id, np.eye(4), ts, "keyframe", got.n_inliers, ob.n_before,
+                           ob.n_after)
 
     # ---- pieces ---------------------------------------------------------------------------
     def _filled(self, ts: float, n_before: int, n_after: int, ob: Observation | None = None,
@@ -285,7 +252,7 @@ class MonocularVO:
             if self.initialised:
                 self._init_depth = self._median_depth(self.kf)
                 if self.cfg.restart_scale_from_motion:
-                    self._restart_speed = self._speed()
+                    self._restart_speed = self.motion.speed()
             self.initialised = False
             self._pending.clear()
             kf = self._new_keyframe(len(self.records), T, ob, image, None, None)
@@ -303,17 +270,6 @@ class MonocularVO:
         return FrameRecord(self.kf.id, T @ inv_T(self.kf.T_cw), ts, "filled", 0,
                            n_before, n_after)
 
-    def _speed(self) -> tuple[float, bool] | None:
-        """Speed over the last two tracked frames, in map units per second (``True``: the
-        timestamps increase) or per frame (``False``); ``None`` without two such frames."""
-        if len(self._last_T) < 2:
-            return None
-        (f0, t0, T0), (f1, t1, T1) = self._last_T
-        d = float(np.linalg.norm(inv_T(T1)[:3, 3] - inv_T(T0)[:3, 3]))
-        if np.isfinite([t0, t1]).all() and t1 > t0:
-            return d / (t1 - t0), True
-        return (d / (f1 - f0), False) if f1 > f0 else None
-
     def _median_depth(self, kf: Keyframe) -> float:
         ok = self.map.valid(kf.pids)
         if not ok.any():
@@ -322,162 +278,25 @@ class MonocularVO:
         z = (X @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3])[:, 2]
         return float(np.median(z[z > 0])) if (z > 0).any() else self._init_depth
 
+    def _search_window(self) -> list[Keyframe]:
+        """The keyframes whose points tracking by projection searches."""
+        cfg = self.cfg
+        return [self.kfs[i] for i in self.window_ids(max(cfg.ba_window, 3,
+                                                          cfg.local_map_keyframes))]
+
     def _predict(self, frame: int) -> np.ndarray:
-        """Constant-velocity pose of ``frame`` from the last two tracked frames: in time when
-        the timestamps increase (so a dropped frame means a longer step), else per frame."""
-        if not self._last_T:
-            return self.kf.T_cw.copy() if self.kf is not None else np.eye(4)
-        f1, t1, T1 = self._last_T[-1]
-        if len(self._last_T) < 2 or not self.initialised:
-            return T1.copy()
-        f0, t0, T0 = self._last_T[-2]
-        step = T1 @ inv_T(T0)
-        t = self._frame_time(frame)
-        if np.isfinite([t0, t1, t]).all() and t1 > t0 and t >= t1:
-            return scaled_motion(step, min((t - t1) / (t1 - t0), 5.0)) @ T1
-        if f1 - f0 != 1:
-            return T1.copy()
-        T = T1.copy()
-        for _ in range(max(1, min(frame - f1, 5))):   # constant velocity, per missed frame
-            T = step @ T
-        return T
+        """The motion model's pose of ``frame`` (see :meth:`vo.motion.MotionModel.predict`)."""
+        return self.motion.predict(frame, self._frame_time(frame), self.initialised,
+                                   None if self.kf is None else self.kf.T_cw)
 
     def _frame_time(self, frame: int) -> float:
+        """Timestamp of a processed frame, or of the one being processed (else NaN)."""
         if frame < len(self.records):
             return self.records[frame].timestamp
         return self._ts if frame == len(self.records) else float("nan")
 
     def _remember(self, frame: int, T: np.ndarray) -> None:
-        self._last_T = (self._last_T + [(frame, self._frame_time(frame), T.copy())])[-2:]
-
-    def _track_motion_model(self, frame: int,
-                            ob: Observation) -> tuple[np.ndarray, int] | None:
-        """Pose from the window's map points projected with the constant-velocity prediction
-        and matched to this frame's features (within 3x ``search_radius_px``), then PnP.
-
-        Sets ``ob.extra_cur`` / ``ob.extra_pid`` to the inlier matches. ``None`` if there is
-        no prediction, no descriptor map or too few inliers.
-        """
-        cfg = self.cfg
-        if (self.matcher is None or self.map.desc is None or ob.feats is None
-                or len(self._last_T) < 2 or cfg.search_radius_px <= 0):
-            return None
-        pred = self._predict(frame)
-        ids = self.window_ids(max(cfg.ba_window, 3, cfg.local_map_keyframes))
-        cand = np.unique(np.concatenate([self.kfs[i].pids for i in ids]))
-        cand = cand[self.map.valid(cand)]
-        f, c = match_by_projection(pred, self.map.xyz[cand], self.map.desc[cand], ob.feats_u,
-                                   ob.feats.descriptors, self.K, self.camera.size,
-                                   3 * cfg.search_radius_px, ob.max_dist)
-        if len(f) < cfg.min_pnp_points:
-            return None
-        pnp = solve_pnp(self.map.xyz[cand[c]], ob.feats_u[f], self.K,
-                        threshold=cfg.pnp_threshold_px, iterations=cfg.pnp_iterations,
-                        min_inliers=cfg.min_pnp_points)
-        if not pnp.ok:
-            return None
-        ob.extra_cur, ob.extra_pid = f[pnp.inliers], cand[c][pnp.inliers]
-        log.debug("frame %d: tracked by the motion model (%d map points)", frame, pnp.n_inliers)
-        return pnp.T_cw, pnp.n_inliers
-
-    def _recover(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
-        """PnP failed: relative pose to the keyframe, scaled by the predicted motion."""
-        cfg = self.cfg
-        kf = self.kf
-        rel = relative_pose(kf.xy[ob.kf_i], ob.p_cur, self.K, cfg.essential_method,
-                            cfg.essential_threshold_px, cfg.essential_prob, cfg.min_inliers, 2.0)
-        if rel.kind == "failed":
-            return self._filled(ts, ob.n_before, ob.n_after, ob, image)
-        pred = self._predict(frame)
-        if rel.kind == "rotation":
-            # too little parallax for a direction: the rotation, and the predicted translation
-            # (a zero step here would make the motion model, and with it the scale, collapse)
-            T = make_T(rel.R, (pred @ inv_T(kf.T_cw))[:3, 3]) @ kf.T_cw
-            if len(ob.kf_i) >= 3 * cfg.min_inliers:
-                T = self._refine_recovered(T, ob, rel.inliers)
-                # the keyframe is still well in view: keep it (a keyframe from a pair without
-                # parallax triangulates nothing and starves the map)
-                self._remember(frame, T)
-                self.frontend.keep(ob)
-                return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "rotation", rel.n_inliers,
-                                   ob.n_before, ob.n_after)
-        else:
-            dist = self._baseline_from_structure(ob, rel) if cfg.recover_scale_from_map else None
-            if dist is None:
-                dist = np.linalg.norm(inv_T(pred)[:3, 3] - inv_T(kf.T_cw)[:3, 3])
-            T = make_T(rel.R, rel.t * dist) @ kf.T_cw
-        T = self._refine_recovered(T, ob, rel.inliers)
-        self._remember(frame, T)
-        new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), kf)
-        if new is None:
-            return self._filled(ts, ob.n_before, ob.n_after)
-        log.debug("frame %d: PnP failed, recovered from the essential matrix (%s)", frame,
-                  rel.kind)
-        return FrameRecord(new.id, np.eye(4), ts, "keyframe", rel.n_inliers, ob.n_before,
-                           ob.n_after)
-
-    def _refine_recovered(self, T: np.ndarray, ob: Observation,
-                          inliers: np.ndarray) -> np.ndarray:
-        """The recovered pose ``T`` refined on the keyframe's map points among the
-        correspondences (too few for PnP) together with the epipolar terms of the relative-pose
-        ``inliers`` (:func:`vo.pose.refine_pose_two_view`); ``T`` itself if too few agree or
-        ``recover_min_points`` is 0."""
-        cfg, kf = self.cfg, self.kf
-        if cfg.recover_min_points <= 0:
-            return T
-        pids = kf.pids[ob.kf_i]
-        has = self.map.valid(pids)
-        if has.sum() < cfg.recover_min_points:
-            return T
-        out = refine_pose_two_view(T, self.map.xyz[pids[has]], ob.p_cur[has], kf.T_cw,
-                                   kf.xy[ob.kf_i[inliers]], ob.p_cur[inliers], self.K,
-                                   cfg.pnp_threshold_px, cfg.recover_min_points)
-        if out is None:
-            return T
-        log.debug("frame %d: recovered pose refined on %d map points", len(self.records),
-                  int(out[1].sum()))
-        return out[0]
-
-    def _baseline_from_structure(self, ob: Observation, rel) -> float | None:
-        """Length of the keyframe-to-frame translation from the map: the essential-matrix
-        inliers that have a map point, triangulated with a unit baseline, against their map
-        depths in the keyframe (median ratio). Needs no timing, unlike the prediction.
-        ``None`` with fewer than 8 such points."""
-        kf, cfg = self.kf, self.cfg
-        pids = kf.pids[ob.kf_i]
-        use = np.flatnonzero(rel.inliers & self.map.valid(pids))
-        if len(use) < 8:
-            return None
-        X, ok = triangulate(np.eye(4), make_T(rel.R, rel.t), kf.xy[ob.kf_i[use]],
-                            ob.p_cur[use], self.K, cfg.tri_max_reproj_px, cfg.tri_min_angle_deg)
-        z_map = (self.map.xyz[pids[use]] @ kf.T_cw[2, :3] + kf.T_cw[2, 3])
-        good = ok & (z_map > 0) & (X[:, 2] > 0)
-        if good.sum() < 8:
-            return None
-        return float(np.median(z_map[good] / X[good, 2]))
-
-    def _older_links(self, prev: Keyframe, kf_i: np.ndarray
-                     ) -> list[tuple[Keyframe, np.ndarray]] | None:
-        """The keyframes before ``prev`` (nearest first, up to ``tri_older_keyframes``, of the
-        current map) with the index there of the features ``kf_i`` of ``prev`` (-1: none)."""
-        n = self.cfg.tri_older_keyframes
-        if not n:
-            return None
-        out = []
-        idx, kf = np.asarray(kf_i, dtype=np.int64), prev
-        for _ in range(n):
-            link = self._links.get(kf.id)
-            older = self.kfs.get(kf.id - 1)
-            if link is None or older is None or older.id < self._map_start or not len(older.xy):
-                break
-            # features added after the keyframe was made (KLT top-up) have no link
-            ok = (idx >= 0) & (idx < len(link))
-            idx = np.where(ok, link[np.where(ok, idx, 0)], -1)
-            if not (idx >= 0).any():
-                break
-            out.append((older, idx))
-            kf = older
-        return out
+        self.motion.remember(frame, self._frame_time(frame), T)
 
     def _new_keyframe(self, frame: int, T: np.ndarray, ob: Observation, image: np.ndarray,
                       sel: np.ndarray | None, prev: Keyframe | None) -> Keyframe | None:
@@ -498,17 +317,13 @@ class MonocularVO:
         if prev is not None and len(sel):
             attach_points(self.map, prev, T, pids, cur_idx, ob.kf_i[sel], ob.p_cur[sel], desc,
                           self.K, cfg, self.stats, self.initialised,
-                          self._older_links(prev, ob.kf_i[sel]))
+                          self.links.older(self.kfs, self._map_start, prev, ob.kf_i[sel]))
         if desc is not None and self.map.desc is not None:
             m = pids >= 0
             self.map.desc[pids[m]] = desc[m]             # latest appearance of each point
         kf = Keyframe(len(self.kfs), frame, T.copy(), xy, f.raw, desc, pids)
-        if cfg.tri_older_keyframes:
-            link = np.full(len(xy), -1, dtype=np.int64)
-            if prev is not None and len(sel):
-                link[cur_idx] = ob.kf_i[sel]
-            self._links[kf.id] = link
-            self._links.pop(kf.id - cfg.tri_older_keyframes - 2, None)
+        self.links.add(kf.id, len(xy), cur_idx,
+                       ob.kf_i[sel] if prev is not None and len(sel) else None)
         if prev is None:
             self._map_start = kf.id     # a new map: older keyframes share no points with it
         self.kfs[kf.id] = kf

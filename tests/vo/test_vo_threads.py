@@ -140,17 +140,36 @@ def test_epipolar_error_is_zero_for_true_pairs_and_grows_with_displacement(seed,
 def test_prediction_follows_the_timestamps():
     """A dropped frame shows as a longer time step: the constant-velocity prediction moves
     three steps when three frame intervals passed; without usable timestamps, one per frame."""
+    from vo.motion import MotionModel
+
+    m = MotionModel()
+    T0, T1 = np.eye(4), np.eye(4)
+    T1[2, 3] = -1.0                                   # world->camera: 1 m forward
+    m.remember(0, 0.0, T0)
+    m.remember(1, 0.1, T1)
+    # frames at 0.2 and 0.3 s were dropped
+    np.testing.assert_allclose(m.predict(2, 0.4, True, None)[2, 3], -4.0)
+    np.testing.assert_allclose(m.predict(2, float("nan"), True, None)[2, 3], -2.0)
+    # before the map exists: the last tracked pose; with none tracked yet, the fallback
+    np.testing.assert_allclose(m.predict(2, 0.4, False, None), T1)
+    np.testing.assert_allclose(MotionModel().predict(0, 0.0, True, T0 + 1), T0 + 1)
+    assert m.speed() == (10.0, True)                  # 1 map unit in 0.1 s
+
+
+def test_vo_predicts_with_the_frame_timestamps():
+    """The VO gives the motion model the timestamps of its frames and of the one in work."""
     from vo.camera import PinholeCamera
     from vo.odometry import MonocularVO
     from vo.vomap import FrameRecord
 
     vo = MonocularVO(PinholeCamera(700, 700, 600, 180, 1226, 370))
-    T0, T1 = np.eye(4), np.eye(4)
-    T1[2, 3] = -1.0                                   # world->camera: 1 m forward
+    T1 = np.eye(4)
+    T1[2, 3] = -1.0
     vo.initialised = True
     for ts in (0.0, 0.1):
         vo.records.append(FrameRecord(0, np.eye(4), ts, "tracked"))
-    vo._last_T = [(0, 0.0, T0), (1, 0.1, T1)]
+    vo._remember(0, np.eye(4))
+    vo._remember(1, T1)
     vo._ts = 0.4                                      # frames at 0.2 and 0.3 s were dropped
     np.testing.assert_allclose(vo._predict(2)[2, 3], -4.0)
     vo._ts = float("nan")
