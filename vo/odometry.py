@@ -29,10 +29,10 @@ from vo.frontend import PreparedFrame, make_frontend
 from vo.ground import metric_trajectory
 from vo.keyframes import KeyframeLinks, KeyframeThresholds, keyframe_reasons
 from vo.localmap import LocalBA, attach_points, window_ids
-from vo.mapinit import initialise
+from vo.mapinit import first_points, resolve_pending, restart_baseline, start_pose
 from vo.maptrack import search_by_projection, track_motion_model
 from vo.motion import MotionModel
-from vo.pose import inv_T, rotation_parallax, solve_pnp
+from vo.pose import inv_T, make_T, rotation_parallax, solve_pnp
 from vo.recovery import recover
 from vo.roadscale import RoadTracks
 from vo.threads import one_blas_thread, opencv_threads, prefetch
@@ -53,7 +53,8 @@ class MonocularVO:
     :mod:`vo.localmap`, the motion model in :mod:`vo.motion`, tracking by projection in
     :mod:`vo.maptrack`, recovery in :mod:`vo.recovery`, the keyframe decision and links in
     :mod:`vo.keyframes`, the camera-height road tracks in :mod:`vo.roadscale`. Here: the PnP
-    against the keyframe, filled frames and map restarts, and making keyframes.
+    against the keyframe, what the start-up and the recovery decide applied to the VO's state,
+    filled frames and map restarts, and making keyframes.
     """
 
     def __init__(self, camera: PinholeCamera, config: VOConfig | None = None) -> None:
@@ -172,7 +173,7 @@ class MonocularVO:
         if len(ob.kf_i) < max(cfg.min_inliers, 8):
             return self._filled(ts, nb, na, ob, image)
         if not self.initialised:
-            return initialise(self, frame, ts, ob, image)
+            return self._initialise(frame, ts, ob, image)
         pids = kf.pids[ob.kf_i]
         has = self.map.valid(pids)
         pnp = solve_pnp(self.map.xyz[pids[has]], ob.p_cur[has], self.K,
@@ -217,6 +218,54 @@ class MonocularVO:
                 return FrameRecord(new.id, np.eye(4), ts, "keyframe", n_seen, nb, na)
         self.frontend.keep(ob, sel)
         return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, "tracked", n_seen, nb, na)
+
+    def _initialise(self, frame: int, ts: float, ob: Observation,
+                    image: np.ndarray) -> FrameRecord:
+        """One frame before the map exists: start the map from it if the two views allow
+        (:mod:`vo.mapinit`), else keep its rotation and let it wait for the map."""
+        cfg, kf = self.cfg, self.kf
+        nb, na = ob.n_before, ob.n_after
+        p_kf = kf.xy[ob.kf_i]
+        n_corr = len(ob.kf_i)
+        fading = (n_corr < 3 * cfg.min_inliers or self.frontend.first_keyframe_fading(n_corr))
+        rel = start_pose(p_kf, ob.p_cur, fading, self.K, cfg, self._init_par_px,
+                         self._init_fading_px)
+        if rel.kind == "failed":
+            return self._filled(ts, nb, na, ob, image)
+        if rel.kind == "ok":
+            base = restart_baseline(self._restart_speed, self._frame_time(frame),
+                                    self._frame_time(kf.frame), frame, kf.frame)
+            first = first_points(rel, p_kf, ob.p_cur, kf.T_cw, self.K, cfg, self._init_depth,
+                                 base)
+            if first is not None:
+                self._restart_speed = None
+                sel = first.sel
+                ids = self.map.add(first.Xw, None if kf.desc is None else kf.desc[ob.kf_i[sel]])
+                kf.pids[ob.kf_i[sel]] = ids
+                self.initialised = True
+                last = self.motion.last_frame
+                if last is None or last < kf.frame:
+                    self._remember(kf.frame, kf.T_cw)     # a velocity for the prediction
+                self._remember(frame, first.T)
+                new = self._new_keyframe(frame, first.T, ob, image, np.flatnonzero(rel.inliers),
+                                         kf)
+                if new is not None:
+                    resolve_pending(self._pending, self.records, self.kfs, self.map, self.K,
+                                    cfg)
+                    return FrameRecord(new.id, np.eye(4), ts, "keyframe", len(sel), nb, na)
+        # rotation only (or not yet enough parallax): keep the rotation, invent no translation
+        T = make_T(rel.R, np.zeros(3)) @ kf.T_cw
+        self._remember(frame, T)
+        status = "rotation" if rel.kind == "rotation" else "init"
+        if fading:
+            # the first keyframe is leaving the view: start again from this frame
+            self._pending.clear()
+            new = self._new_keyframe(frame, T, ob, image, np.flatnonzero(rel.inliers), None)
+            if new is not None:
+                return FrameRecord(new.id, np.eye(4), ts, status, rel.n_inliers, nb, na)
+        self._pending.append((frame, ob.kf_i.copy(), ob.p_cur.copy()))
+        self.frontend.keep(ob)
+        return FrameRecord(kf.id, T @ inv_T(kf.T_cw), ts, status, rel.n_inliers, nb, na)
 
     def _recover(self, frame: int, ts: float, ob: Observation, image: np.ndarray) -> FrameRecord:
         """PnP failed: the pose from :func:`vo.recovery.recover`; the keyframe kept (rotation)
