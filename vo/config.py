@@ -137,9 +137,13 @@ class VOConfig:
     # still observes its feature (links kept per keyframe; 0 = off). Measured with 3: s29
     # two-lap render SIFT+BF 2.155 -> 0.425 % of the path; kitti06 drop protocol all frames
     # 0.0223 -> 0.0203 m, drops 0.0301 -> 0.0296 m (paired log-ATE -0.022 +- 0.073, ratio
-    # 1.35 -> 1.46x); s29 ORB+KLT 0.254 -> 0.171 %; the six other cached renders mixed (SIFT+BF
-    # 3 of 6 better, ORB+KLT 2 of 6; all <= 0.57 %), notes/helpers/vo_spreads.md. Off: not a
-    # win on every run; s25, s27, s28 and the slow tests not run with it.
+    # 1.35 -> 1.46x); s29 ORB+KLT 0.254 -> 0.171 %. All ten two-lap renders of
+    # bench/vo_restart_bench.py (sixth session): SIFT+BF median 0.219 -> 0.173 %, worst 2.155 ->
+    # 0.505 %; ORB+KLT median 0.254 -> 0.214 %, worst 0.602 -> 0.572 % (issue 9's bounds met with
+    # 3, not with 0). Off because it biases the camera-height scale: kitti06 with camera_height,
+    # starts 0-5, Sim(3) ATE 0.025-0.047 -> 0.017-0.024 m but SE(3) 0.06-0.42 -> 0.79-1.06 % of
+    # the path (metric scale 1.473 -> 1.427 at start 0), and a map-scaled 40-frame run
+    # (tests/mapping/test_geomap.py) 0.54 -> 1.34 m; notes/helpers/vo_spreads.md.
     tri_older_keyframes: int = 0
     # ---- bundle adjustment ------------------------------------------------------------------
     ba_window: int = 7                  # keyframes in the sliding window (0 = no BA)
