@@ -176,6 +176,17 @@ class VOConfig:
     # Single-keyframe plane fits scatter by ~10 % (kitti06); the map's scale drifts far more
     # slowly, so keyframe scales are averaged with a Gaussian of this many keyframes.
     ground_window: float = 50.0
+    # Road tracks (vo.ground.track_ground) refined at full resolution in a window of this many
+    # pixels after the 21 px pyramid track (0 = off): one LK translation over 21 px is biased on
+    # a strongly foreshortened road. With the ground-truth poses (tracks alone), fitted / true
+    # camera height, median over the frame pairs: kitti06 1.114 -> 1.017 (7 / 11 px: 1.030 /
+    # 1.024; bootstrap sd 0.02-0.035), vo-kart30 1.0029 -> 1.0007. Camera-height SE(3) ATE % of
+    # the path, kitti06 starts 0-5 with tri_older_keyframes=3: 0.79-1.06 -> 0.04-0.35 (7 / 9 /
+    # 11 px alike); with 0: 0.06-0.42 -> 0.29-0.68 (7 px: 0.10-0.55, 11 px: 0.11-0.40), because
+    # the default's figure was two biases cancelling (road tracks -9 % in scale, keyframe map
+    # points +3 %); vo-kart30 SIFT+BF 0.191 -> 0.125 (older 3: 0.106 -> 0.097), ORB+KLT 0.302 ->
+    # 0.193 (0.208 -> 0.091). Off while tri_older_keyframes is: notes/helpers/vo_spreads.md.
+    ground_refine_window: int = 0
     max_lost: int = 3                   # frames lost in a row before the map is restarted
     # When PnP fails, the essential matrix to the keyframe gives the direction of the motion;
     # its length comes from the constant-velocity prediction (without timing in the timestamps a
@@ -244,6 +255,10 @@ class VOConfig:
             v = getattr(self, name)
             if v < 3 or v % 2 == 0:
                 bad(f"{name} must be an odd number of pixels >= 3, got {v}")
+        if self.ground_refine_window and (self.ground_refine_window < 3
+                                          or self.ground_refine_window % 2 == 0):
+            bad("ground_refine_window must be 0 (off) or an odd number of pixels >= 3, got "
+                f"{self.ground_refine_window}")
         if not 0 <= self.klt_levels <= 8:
             bad(f"klt_levels must be in 0..8 pyramid levels, got {self.klt_levels}")
         # ORB's pyramid (scale 1.2 per level) fails inside OpenCV from some 30-100 levels on

@@ -87,12 +87,18 @@ def road_mask(shape: tuple[int, int], cx: float, cy: float,
 
 
 def track_ground(grey0: np.ndarray, grey1: np.ndarray, mask: np.ndarray, n: int = 150,
-                 window: int = 21, levels: int = 4) -> tuple[np.ndarray, np.ndarray]:
+                 window: int = 21, levels: int = 4,
+                 refine_window: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Corners of the road region (``mask``) of ``grey0`` tracked into ``grey1`` (raw pixels,
     N×2 each), kept where the backward track returns within 1 px.
 
     Asphalt is weakly textured: corners are accepted down to a low quality level, and the wide
     window and deep pyramid follow the fast flow of the road just in front of the camera.
+    With ``refine_window`` (``VOConfig.ground_refine_window``, 0 = off) the wide window's
+    track is then refined at full resolution in that small a window, and kept if it moves
+    less than 3 px: LK fits one translation over its window, but the road's flow grows fast
+    towards the bottom of the image, and a 21 px window's estimate is pulled away from the
+    corner's own flow (the measurements are in the config's comment).
     """
     none = np.zeros((0, 2))
     pts = cv2.goodFeaturesToTrack(grey0, n, 0.001, 10, mask=mask, blockSize=7)
@@ -107,6 +113,14 @@ def track_ground(grey0: np.ndarray, grey1: np.ndarray, mask: np.ndarray, n: int 
                                            maxLevel=levels, criteria=crit)
     fb = np.linalg.norm((p0r - pts).reshape(-1, 2), axis=1)
     ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0)
+    if refine_window:
+        crit0 = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+        q1, st3, _ = cv2.calcOpticalFlowPyrLK(grey0, grey1, pts, p1.copy(), None,
+                                              winSize=(refine_window, refine_window),
+                                              maxLevel=0, criteria=crit0,
+                                              flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        ok &= (st3.ravel() == 1) & (np.linalg.norm((q1 - p1).reshape(-1, 2), axis=1) < 3.0)
+        p1 = q1
     return pts.reshape(-1, 2)[ok].astype(np.float64), p1.reshape(-1, 2)[ok].astype(np.float64)
 
 

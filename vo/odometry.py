@@ -85,7 +85,8 @@ class MonocularVO:
         self._kf_thr = KeyframeThresholds.from_config(cfg, f)
         self._kf_hooks: list[Callable[[MonocularVO, Keyframe], None]] = []
         self.ba = LocalBA(cfg, self.K)
-        self.road = RoadTracks(camera)   # camera height: road corners, frame to frame
+        # camera height: road corners, frame to frame
+        self.road = RoadTracks(camera, cfg.ground_refine_window)
         if cfg.ba_window:
             self._kf_hooks.append(_local_ba)
 

@@ -17,8 +17,9 @@ __all__ = ["RoadTracks"]
 class RoadTracks:
     """Road-corner pairs (trajectory row, undistorted px in the previous frame, in this one)."""
 
-    def __init__(self, camera: PinholeCamera) -> None:
+    def __init__(self, camera: PinholeCamera, refine_window: int = 0) -> None:
         self.camera = camera
+        self.refine_window = refine_window   # VOConfig.ground_refine_window
         self.pairs: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._prev: tuple[np.ndarray, str] | None = None
         self._mask: np.ndarray | None = None
@@ -32,7 +33,8 @@ class RoadTracks:
             return
         if self._mask is None or self._mask.shape != grey.shape[:2]:
             self._mask = road_mask(grey.shape, self.camera.cx, self.camera.cy)
-        p0, p1 = track_ground(prev[0], grey, self._mask)
+        p0, p1 = track_ground(prev[0], grey, self._mask,
+                              refine_window=self.refine_window)
         if len(p0):
             self.pairs.append((row, self.camera.undistort_points(p0),
                                self.camera.undistort_points(p1)))
