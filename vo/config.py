@@ -185,7 +185,7 @@ class VOConfig:
     # 11 px alike); with 0: 0.06-0.42 -> 0.29-0.68 (7 px: 0.10-0.55, 11 px: 0.11-0.40), because
     # the default's figure was two biases cancelling (road tracks -9 % in scale, keyframe map
     # points +3 %); vo-kart30 SIFT+BF 0.191 -> 0.125 (older 3: 0.106 -> 0.097), ORB+KLT 0.302 ->
-    # 0.193 (0.208 -> 0.091). Off while tri_older_keyframes is: notes/helpers/vo_spreads.md.
+    # 0.193 (0.208 -> 0.091). Off while tri_older_keyframes is: notes/helpers/vo_ground_scale.md.
     ground_refine_window: int = 0
     max_lost: int = 3                   # frames lost in a row before the map is restarted
     # When PnP fails, the essential matrix to the keyframe gives the direction of the motion;

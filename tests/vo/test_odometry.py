@@ -209,6 +209,50 @@ def test_kitti_camera_height_gives_metric_scale(kitti_frames):
     assert res.stats.ground_keyframes >= 20                      # measured 93 planes
 
 
+def test_refined_road_tracks_give_the_camera_height_with_true_poses(kitti_frames):
+    # the road tracks alone: triangulated with the ground-truth poses, the fitted plane's
+    # height should be the camera's 1.65 m. Median over the frame pairs, measured: 1.114 x
+    # with the 21 px track alone (31 px: 1.417 x), refined in 7 / 9 / 11 px: 1.030 / 1.017 /
+    # 1.024 x (bootstrap sd of the median 0.017-0.035): 1.017 +- 2 x 0.035
+    import cv2
+
+    from vo.ground import ground_height, road_mask, track_ground
+    from vo.pose import triangulate
+
+    src, frames = kitti_frames
+    cam, gt = src.camera, src.groundtruth
+    grey = [f.image if f.image.ndim == 2 else cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+            for f in frames]
+    mask = road_mask(grey[0].shape, cam.cx, cam.cy)
+    ratios = []
+    for i in range(len(grey) - 1):
+        p0, p1 = track_ground(grey[i], grey[i + 1], mask, refine_window=9)
+        p0, p1 = cam.undistort_points(p0), cam.undistort_points(p1)
+        T0, T1 = np.linalg.inv(gt.poses[i]), np.linalg.inv(gt.poses[i + 1])
+        X, ok = triangulate(T0, T1, p0, p1, cam.K, 1.0, 0.3)
+        if ok.sum() < 12:
+            continue
+        h = ground_height(X[ok] @ T0[:3, :3].T + T0[:3, 3], p0[ok], cam.size, cam.cx, cam.cy)
+        if h is not None:
+            ratios.append(h / 1.65)
+    assert len(ratios) >= 40                                     # measured 50 of 50 pairs
+    assert abs(np.median(ratios) - 1.017) <= 0.07
+
+
+def test_kitti_camera_height_with_older_keyframes_and_refined_road_tracks(kitti_frames):
+    # tri_older_keyframes=3 alone biases the scale (SE(3) 0.79-1.06 % over starts 0-5: the
+    # road tracks read -9 % in scale, the keyframe points ~0 %); with the refined road tracks,
+    # starts 0-5: SE(3) 0.346 0.303 0.035 0.153 0.121 0.242 % (sd 0.11), Sim(3) 0.0348 0.0256
+    # 0.0185 0.0163 0.0180 0.0136 m (sd 0.0078)
+    src, frames = kitti_frames
+    res = run_vo(frames, src.camera, VOConfig(camera_height=1.65, tri_older_keyframes=3,
+                                              ground_refine_window=9))
+    gt = src.groundtruth
+    assert ate(gt, res.trajectory, "sim3").rmse <= 0.05         # 0.035 + 2 x 0.008
+    assert ate(gt, res.trajectory, "se3").rmse <= 0.006 * gt.path_length()   # 0.35 + 2 x 0.11
+    assert res.stats.ground_keyframes >= 20                      # measured 83 planes
+
+
 def test_tum_rotation_dominant_distorted():
     src = open_source(dataset("tum_fr1_rpy_vo"))
     assert src.camera.is_distorted
