@@ -128,7 +128,12 @@ def _graph_text(sim3: bool = False) -> list[str]:
     (lambda L: [L[0].replace(" 0 0 0 1", " 0 0 0 0")] + L[1:], "quaternion norm"),
 ])
 def test_bad_input_is_one_clear_error(tmp_path: Path, mutate, message):
-    g = _graph_text()
+    _assert_mutation_refused(tmp_path, _graph_text(), mutate, message)
+
+
+def _assert_mutation_refused(tmp_path: Path, g, mutate, message: str) -> None:
+    """``g`` written, its lines changed by ``mutate``: reading them is one MapError matching
+    ``message`` and naming the file."""
     write_g2o(tmp_path / "ok.g2o", g)
     lines = (tmp_path / "ok.g2o").read_text().splitlines()
     bad = tmp_path / "bad.g2o"
@@ -252,14 +257,8 @@ def test_gtsam_reads_our_se3_file_with_priors(tmp_path: Path):
     (lambda L: L + ["EDGE_SE3_XYZ_PRIOR 1 0 nan 2 3 1 0 0 1 0 1"], "not finite"),
 ])
 def test_bad_prior_lines_are_one_clear_error(tmp_path: Path, mutate, message):
-    g = _with_priors(_square_loop(n_side=3)[0], every=4)
-    write_g2o(tmp_path / "ok.g2o", g)
-    lines = (tmp_path / "ok.g2o").read_text().splitlines()
-    bad = tmp_path / "bad.g2o"
-    bad.write_text("\n".join(mutate(lines)) + "\n")
-    with pytest.raises(MapError, match=message) as e:
-        read_g2o(bad)
-    assert str(bad) in str(e.value)
+    _assert_mutation_refused(tmp_path, _with_priors(_square_loop(n_side=3)[0], every=4),
+                             mutate, message)
 
 
 def _prior_info(line: str, info: str) -> str:
