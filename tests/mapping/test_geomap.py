@@ -130,7 +130,17 @@ def test_odometry_map_and_loop_closure_hold_the_graph_to_the_map(built: Path, re
     """``--map`` with ``--loop-closure``: the map's verified keyframe positions become position
     priors of the pose graph (its trajectory is in the map's frame without a refit), and
     ``--set map.map_priors=false`` is the graph alone. 40 frames, the map holds the even frames
-    0-22, so there is no loop: the priors are what moves the poses."""
+    0-22, so there is no loop: the priors are what moves the poses.
+
+    What this short run can show is the mechanism, not a gain: position error without
+    alignment (map alone / with priors), six draws of the map (even or odd frames x 300 / 400
+    / 500 features): even 0.541 / 0.342, 0.720 / 0.893, 1.299 / 1.380; odd 0.435 / 0.480,
+    0.433 / 0.480, 0.384 / 0.405 m. On so short and precise a run (VO Sim(3) 0.022 m, fixes
+    sigma 0.36 m) the priors hardly move the keyframes (rms distance to the fixes 0.306 ->
+    0.305 m, 0.163 -> 0.163, 0.637 -> 0.636 on three draws): the difference is the frame, the
+    graph's own Sim(3) fit to the kept fixes (mapping.closure.anchored) against the map
+    stage's, and neither is better across draws (notes/STATUS.md). On two laps with drift the
+    priors help (seed 3, map of lap 1: 0.055 -> 0.024 m; the demo 0.054 -> 0.023 m)."""
     from vo.sources import open_source
     from vo.trajectory import Trajectory
 
@@ -147,10 +157,12 @@ def test_odometry_map_and_loop_closure_hold_the_graph_to_the_map(built: Path, re
         est = Trajectory.load(out).positions
         errs[name] = float(np.sqrt(np.mean(np.sum((est - gt) ** 2, axis=1))))
     print(errs)
-    # measured (deterministic here): position error without alignment, map alone 0.541 m
-    # (a 300-feature map of 12 frames), graph alone 0.541 m (no loop: the VO refitted to the
-    # map's frame), with the priors 0.342 m (0.63 x)
-    assert errs["priors"] <= 0.85 * min(errs["map"], errs["graph"]), errs
+    # measured here (the even 300-feature draw): map alone 0.541 m, graph alone 0.541 m (no
+    # loop: the VO refitted to the map's frame), with the priors 0.342 m. Over the six draws
+    # the priors' error is 0.63-1.24 x the map's: a guard that the graph stays in the map's
+    # frame (a graph left in the VO's frame is metres off), not a claim of a gain
+    assert errs["graph"] == pytest.approx(errs["map"], rel=1e-6)
+    assert errs["priors"] <= 1.5 * errs["map"], errs
     # the saved graph carries the priors: optimising the file again gives the same keyframes
     from mapping.config import MapConfig
     from mapping.g2o import read_g2o
