@@ -70,9 +70,14 @@ def _run(track: str, tmp: Path, seed: int = 3) -> dict:
     gt = open_source(rec, cam="centre", frames=slice(split, None)).groundtruth
     est = Trajectory.load(out)
     e = ate(gt, est, "se3")
+    # the same with loop closure: the map's verified positions become pose-graph priors
+    pri = tmp / "lap2_priors.txt"
+    assert kartvo(["odometry", str(rec), "--frames", f"{split}:", "--map", str(mapdir),
+                   "--loop-closure", "-o", str(pri), "-q"]) == 0
+    e_pri = ate(gt, Trajectory.load(pri), "se3")
     return {"recall@1": float(np.mean(r1)), "recall@5": float(np.mean(r5)),
             "queries": len(r1), "ate_pct": 100 * e.rmse / gt.path_length(),
-            "ate_m": e.rmse, "verified": js["verified"]}
+            "ate_m": e.rmse, "ate_priors_m": e_pri.rmse, "verified": js["verified"]}
 
 
 @pytest.mark.slow
@@ -89,3 +94,9 @@ def test_map_lap1_metric_vo_lap2(track: str, tmp_path: Path) -> None:
     # the bar is 1 %; measured 0.03-0.06 % over both tracks and seeds 3-4: a regression
     # guard at 4x the worst measured figure
     assert r["ate_pct"] <= 0.25
+    # --loop-closure holds the graph to the map's positions (priors): SE(3) ATE, map alone ->
+    # with the priors, UTrack seed 3 0.0542 -> 0.0363 m (0.67 x), seed 4 0.0697 -> 0.0425 m
+    # (0.61 x), circuit seed 3 0.0447 -> 0.0271 m (0.61 x); loops without the priors are worse
+    # than the map alone (0.0761 / 0.2172 m on UTrack seeds 3 / 4: the graph refitted to the
+    # map's frame)
+    assert r["ate_priors_m"] <= 0.8 * r["ate_m"], r
